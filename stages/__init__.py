@@ -1,1 +1,7 @@
+"""Pipeline stages: one module per stage. A new stage is a module here plus one line below.
 
+Order matters only for display; the engine orders tasks by their dependencies.
+"""
+
+STAGE_MODULES: list[str] = [
+]

@@ -1,0 +1,344 @@
+"""The ``avatarbake`` command line."""
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from pipeline import __version__
+
+EXIT_OK, EXIT_STAGE_FAILED, EXIT_USAGE, EXIT_LOCKED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+EPILOG = """\b
+Exit codes:
+  0    success (or everything up to date)
+  1    a stage failed (its name, cause and log are printed; finished upstream results are kept)
+  2    bad command line, project file or input (the message names the file and the problem)
+  3    another build holds this project's lock
+  130  interrupted (Ctrl-C); partial outputs are discarded
+"""
+
+
+class ProjectError(click.ClickException):
+    """A bad project file or input: exit code 2, like other usage errors."""
+
+    exit_code = EXIT_USAGE
+
+
+class Console:
+    def __init__(self, verbosity: int):
+        self.verbosity = verbosity
+
+    def say(self, message: str, level: int = 0, err: bool = True) -> None:
+        if self.verbosity >= level:
+            click.echo(message, err=err)
+
+
+def _load(ctx: click.Context):
+    from pipeline.config import ConfigError, load_project
+    from pipeline.registry import load_stages
+
+    try:
+        return load_project(ctx.obj["project"], load_stages())
+    except ConfigError as exc:
+        raise ProjectError(str(exc)) from None
+
+
+class ClickReporter:
+    """Prints the build as it goes: one line a task, a click progress bar for long work."""
+
+    def __init__(self, console: Console, total_to_run: int):
+        self.console = console
+        self.total = total_to_run
+        self.done = 0
+        self.bar = None
+        self.current = ""
+        interactive = sys.stderr.isatty() and console.verbosity >= 0
+        if interactive and total_to_run > 0:
+            self.bar = click.progressbar(length=max(total_to_run, 1), label="building",
+                                         file=sys.stderr, show_eta=False,
+                                         item_show_func=lambda _: self.current)
+            self.bar.__enter__()
+        self._last_line = {}
+
+    def _line(self, text: str, level: int = 0) -> None:
+        if self.bar is not None:
+            click.echo("\r\033[K", nl=False, err=True)
+        self.console.say(text, level)
+        if self.bar is not None:
+            self.bar.render_progress()
+
+    def plan(self, task, decision):
+        pass
+
+    def waiting_for_lock(self, holder: str) -> None:
+        self._line(f"waiting for another build to finish ({holder})")
+
+    def started(self, task: str, reason: str) -> None:
+        self._line(f"run      {task}  ({reason})")
+        self.current = task
+
+    def progress(self, task: str, done: int, total: int, label: str) -> None:
+        pct = 100.0 * done / total if total else 100.0
+        self.current = f"{task} {pct:3.0f}% {label}".strip()
+        if self.bar is not None:
+            self.bar.render_progress()
+        else:
+            now = time.monotonic()
+            if now - self._last_line.get(task, 0.0) > 10.0 or done >= total:
+                self._last_line[task] = now
+                self.console.say(f"         {task}: {done}/{total} {label}", 1)
+
+    def finished(self, outcome) -> None:
+        if outcome.status == "failed":
+            self._line(f"FAILED   {outcome.task} after {outcome.wall_s:.1f}s: {outcome.error}", -1)
+            if outcome.log:
+                tail = _tail(Path(outcome.log), 15)
+                if tail:
+                    self._line("         last lines of " + outcome.log + ":\n" + tail, -1)
+        elif outcome.status == "skipped":
+            self._line(f"skipped  {outcome.task} ({outcome.reason})")
+        elif outcome.action == "run":
+            self._line(f"done     {outcome.task} in {outcome.wall_s:.1f}s")
+        elif outcome.action == "restore":
+            self._line(f"restored {outcome.task} ({outcome.reason})", 0)
+        else:
+            self._line(f"ok       {outcome.task} (up to date)", 1)
+        if outcome.action == "run" or outcome.status != "ok":
+            self.done += 1
+            if self.bar is not None:
+                self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+def _tail(path: Path, lines: int) -> str:
+    try:
+        return "\n".join("         | " + l for l in path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+@click.group(epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="avatarbake")
+@click.option("-p", "--project", "project", type=click.Path(path_type=Path),
+              default=Path("avatarbake.toml"), show_default=True,
+              help="Project file (or its folder).")
+@click.option("-v", "--verbose", count=True, help="More output (-vv for everything).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors and the final line.")
+@click.pass_context
+def main(ctx: click.Context, project: Path, verbose: int, quiet: bool) -> None:
+    """avatarbake: a make-style pipeline from a multi-view capture of a clothed person to USD
+    assets and physically simulated garment bakes.
+
+    A project file (avatarbake.toml) names the capture, each stage's parameters and the
+    motions to bake. `avatarbake build` runs exactly the stages whose inputs, parameters or
+    version changed (keyed on content, not timestamps) and publishes their outputs atomically
+    under the project's `out` folder.
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["project"] = project
+    ctx.obj["console"] = Console(-1 if quiet else verbose)
+
+
+def verbosity_options(fn):
+    """-v/-q also after the subcommand (`avatarbake build -q`), as users type them."""
+    def set_verbose(ctx, _param, value):
+        if value:
+            ctx.obj["console"].verbosity = max(ctx.obj["console"].verbosity, 0) + value
+        return value
+
+    def set_quiet(ctx, _param, value):
+        if value:
+            ctx.obj["console"].verbosity = -1
+        return value
+
+    fn = click.option("-v", "--verbose", count=True, expose_value=False, callback=set_verbose,
+                      help="More output (-vv for everything).")(fn)
+    return click.option("-q", "--quiet", is_flag=True, expose_value=False, callback=set_quiet,
+                        help="Only errors and the final line.")(fn)
+
+
+@main.command()
+@verbosity_options
+@click.argument("targets", nargs=-1)
+@click.option("-j", "--jobs", default=1, show_default=True, type=click.IntRange(1, 256),
+              help="Independent stages run in parallel, one process each.")
+@click.option("-n", "--dry-run", is_flag=True, help="Print the plan with one reason per stage; run nothing.")
+@click.option("--force", "force", multiple=True, metavar="STAGE",
+              help="Rebuild this stage (or task, e.g. 'bake[walk]') even if up to date. Repeatable.")
+@click.option("--wait", "wait_s", default=0.0, show_default=True, type=float,
+              help="Seconds to wait for another build of this project to finish before giving up.")
+@click.option("-k", "--keep-going", is_flag=True, help="After a failure, go on with stages that do not depend on it.")
+@click.option("--executor", type=click.Choice(["local"]), default="local", show_default=True,
+              help="Where stages run: 'local' = processes on this machine.")
+@click.pass_context
+def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor):
+    """Build TARGETS (stage or task names; default: everything) and what they need."""
+    from pipeline.config import ConfigError
+    from pipeline.engine import Engine
+    from pipeline.executors import LocalExecutor
+    from pipeline.lock import LockHeld
+    from pipeline.store import StoreError
+
+    console: Console = ctx.obj["console"]
+    project = _load(ctx)
+    try:
+        engine = Engine(project, executor=None)
+        for name in force:
+            if not any(name in (t.name, t.stage) for t in engine.tasks.values()):
+                raise click.BadParameter(f"no stage or task named {name!r}", param_hint="--force")
+        plan = engine.dry_run(targets, force)
+    except ConfigError as exc:
+        raise ProjectError(str(exc)) from None
+    if dry_run:
+        width = max((len(n) for n in plan), default=0)
+        for name, decision in plan.items():
+            click.echo(f"{decision.action:8s} {name:{width}s}  {decision.reason}")
+        todo = sum(d.action in ("run", "pending") for d in plan.values())
+        click.echo(f"{todo} of {len(plan)} stages would run" if todo else
+                   f"everything is up to date ({len(plan)} stages)")
+        return
+    if all(d.action == "skip" for d in plan.values()):
+        console.say(f"everything is up to date ({len(plan)} stages); nothing to do", -1, err=False)
+        return
+    to_run = sum(d.action in ("run", "pending") for d in plan.values())
+    reporter = ClickReporter(console, to_run)
+    engine.executor = LocalExecutor(jobs)
+    engine.reporter = reporter
+    try:
+        result = engine.build(targets, force, lock_wait_s=wait_s, keep_going=keep_going)
+    except LockHeld as exc:
+        reporter.close()
+        console.say(f"Error: {exc}", -1)
+        ctx.exit(EXIT_LOCKED)
+    except KeyboardInterrupt:
+        reporter.close()
+        console.say("interrupted: running stages stopped, their partial outputs discarded", -1)
+        ctx.exit(EXIT_INTERRUPTED)
+    except (ConfigError, StoreError) as exc:
+        reporter.close()
+        raise ProjectError(str(exc)) from None
+    reporter.close()
+    ran = len(result.ran)
+    if result.failed:
+        names = ", ".join(o.task for o in result.failed)
+        console.say(f"build failed in {result.wall_s:.1f}s: {names} "
+                    f"(ran {ran}; log: {result.log_file})", -1)
+        ctx.exit(EXIT_STAGE_FAILED)
+    console.say(f"built {ran} stage(s) in {result.wall_s:.1f}s; outputs in {project.out} "
+                f"(log: {result.log_file})", -1, err=False)
+
+
+@main.command()
+@click.pass_context
+def status(ctx):
+    """Show every stage: up to date, or why it would run."""
+    from pipeline.engine import Engine
+
+    project = _load(ctx)
+    plan = Engine(project).dry_run()
+    width = max((len(n) for n in plan), default=0)
+    for name, decision in plan.items():
+        state = "up to date" if decision.action == "skip" else f"{decision.action}: {decision.reason}"
+        click.echo(f"{name:{width}s}  {state}")
+
+
+@main.command()
+@click.option("--format", "fmt", type=click.Choice(["dot", "mermaid"]), default="dot", show_default=True)
+@click.pass_context
+def graph(ctx, fmt):
+    """Print the stage graph as Graphviz DOT or Mermaid."""
+    from pipeline.plan import expand
+
+    tasks = expand(_load(ctx))
+    if fmt == "dot":
+        click.echo("digraph avatarbake {\n  rankdir=LR;\n  node [shape=box];")
+        for name, task in tasks.items():
+            click.echo(f'  "{name}";')
+            for up in task.upstream.values():
+                click.echo(f'  "{up}" -> "{name}";')
+        click.echo("}")
+    else:
+        ids = {name: f"n{i}" for i, name in enumerate(tasks)}
+        click.echo("graph LR")
+        for name, task in tasks.items():
+            click.echo(f'  {ids[name]}["{name}"]')
+            for up in task.upstream.values():
+                click.echo(f"  {ids[up]} --> {ids[name]}")
+
+
+@main.command()
+@click.argument("stages", nargs=-1)
+@click.option("--cache", "prune_cache", is_flag=True,
+              help="Also delete cached results not currently published (frees disk).")
+@click.option("--all", "everything", is_flag=True, help="Delete the whole build folder's avatarbake content.")
+@click.pass_context
+def clean(ctx, stages, prune_cache, everything):
+    """Delete published outputs of STAGES (default: all) and optionally the cache."""
+    from pipeline.lock import BuildLock, LockHeld
+    from pipeline.plan import expand
+    from pipeline.store import Store, read_manifest, task_slug
+    from pipeline.digest import StatCache
+
+    project = _load(ctx)
+    tasks = expand(project)
+    lock = BuildLock(project.state_dir)
+    try:
+        lock.acquire(0)
+    except LockHeld as exc:
+        ctx.obj["console"].say(f"Error: {exc}", -1)
+        ctx.exit(EXIT_LOCKED)
+    try:
+        chosen = [t for t in tasks.values() if not stages or t.name in stages or t.stage in stages]
+        removed = 0
+        for task in chosen:
+            if read_manifest(task.publish) is not None:   # only folders we published
+                shutil.rmtree(task.publish)
+                removed += 1
+        click.echo(f"removed {removed} published output folder(s)")
+        store = Store(project.out, StatCache(None))
+        if everything:
+            shutil.rmtree(store.root, ignore_errors=True)
+            click.echo("removed the cache")
+        elif prune_cache:
+            keep = {}
+            for task in tasks.values():
+                manifest = read_manifest(task.publish)
+                if manifest:
+                    keep[task_slug(task.name)] = manifest["key"]
+            click.echo(f"removed {store.prune(keep)} cache entr(y/ies)")
+    finally:
+        lock.release()
+
+
+@main.command("stages")
+@click.pass_context
+def list_stages(ctx):
+    """List the stages, their parameters and defaults (the keys avatarbake.toml accepts)."""
+    import dataclasses
+
+    from pipeline.registry import load_stages
+    from pipeline.stage import type_name
+
+    for name, cls in load_stages().items():
+        fan = " (one per [[motion]])" if cls.fan_out else ""
+        click.echo(f"[{cls.table()}]  stage {name} v{cls.version}{fan}: {cls.description}")
+        for f in dataclasses.fields(cls.Params):
+            default = f.default if f.default is not dataclasses.MISSING else (
+                f.default_factory() if f.default_factory is not dataclasses.MISSING else "required")
+            import typing
+            hint = typing.get_type_hints(cls.Params)[f.name]
+            doc = f.metadata.get("help", "")
+            click.echo(f"    {f.name} = {json.dumps(default)}  ({type_name(hint)}) {doc}")
+
+
+if __name__ == "__main__":
+    main()
