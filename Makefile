@@ -1,0 +1,44 @@
+# avatarbake — make targets. `make demo` and `make test` work on a fresh machine.
+PYTHON    ?= python3.11
+VENV      := .venv
+BIN       := $(VENV)/bin
+PIP       := $(BIN)/python -m pip
+DEMO      := examples/demo/avatarbake.toml
+JOBS      ?= 2
+export PYTHONUNBUFFERED := 1
+
+.PHONY: setup demo test test-fast bench clean capture help
+
+help:
+	@echo "make setup   - create .venv and install avatarbake (editable) with its extras"
+	@echo "make demo    - build the demo project ($(DEMO)) into out/demo"
+	@echo "make test    - the whole test suite (what CI runs)"
+	@echo "make bench   - benchmarks, JSON under bench/results/"
+	@echo "make capture - regenerate the bundled demo capture from its seed"
+	@echo "make clean   - remove build outputs (out/) and caches"
+
+# The stamp depends on pyproject.toml, so editing dependencies re-installs; otherwise no-op.
+$(BIN)/.avatarbake-setup: pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -e '.[test,report]'
+	@touch $@
+
+setup: $(BIN)/.avatarbake-setup
+
+demo: setup
+	$(BIN)/avatarbake -p $(DEMO) build -j $(JOBS)
+
+test: setup
+	$(BIN)/python -m pytest -q tests
+
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow" tests
+
+bench: setup
+	@mkdir -p bench/results
+	$(BIN)/python bench/bench_engine.py
+
+clean:
+	rm -rf out .pytest_cache
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +
