@@ -21,7 +21,7 @@ help:
 $(BIN)/.avatarbake-setup: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -e '.[test,report]'
+	$(PIP) install -q -e '.[test,report,farm]'
 	@touch $@
 
 setup: $(BIN)/.avatarbake-setup

@@ -177,10 +177,16 @@ def verbosity_options(fn):
 @click.option("--wait", "wait_s", default=0.0, show_default=True, type=float,
               help="Seconds to wait for another build of this project to finish before giving up.")
 @click.option("-k", "--keep-going", is_flag=True, help="After a failure, go on with stages that do not depend on it.")
-@click.option("--executor", type=click.Choice(["local"]), default="local", show_default=True,
-              help="Where stages run: 'local' = processes on this machine.")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+              help="Where stages run: 'local' = one process per stage on this machine; 'dask' = "
+                   "a Dask cluster (--scheduler), or a local Dask cluster of -j workers.")
+@click.option("--scheduler", metavar="tcp://HOST:PORT", default=None,
+              help="Dask scheduler address (with --executor dask). out/ must be on storage "
+                   "every worker sees at the same path.")
+@click.option("--scheduler-file", type=click.Path(path_type=Path), default=None,
+              help="Dask scheduler file, instead of --scheduler.")
 @click.pass_context
-def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor):
+def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file):
     """Build TARGETS (stage or task names; default: everything) and what they need."""
     from pipeline.config import ConfigError
     from pipeline.engine import Engine
@@ -211,7 +217,16 @@ def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor):
         return
     to_run = sum(d.action in ("run", "pending") for d in plan.values())
     reporter = ClickReporter(console, to_run)
-    engine.executor = LocalExecutor(jobs)
+    if executor == "dask":
+        from pipeline.executors import DaskExecutor
+
+        try:
+            engine.executor = DaskExecutor(scheduler, str(scheduler_file) if scheduler_file else None, jobs)
+        except (ConnectionError, RuntimeError) as exc:
+            reporter.close()
+            raise ProjectError(str(exc)) from None
+    else:
+        engine.executor = LocalExecutor(jobs)
     engine.reporter = reporter
     try:
         result = engine.build(targets, force, lock_wait_s=wait_s, keep_going=keep_going)
@@ -226,6 +241,8 @@ def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor):
     except (ConfigError, StoreError) as exc:
         reporter.close()
         raise ProjectError(str(exc)) from None
+    finally:
+        engine.executor.shutdown()
     reporter.close()
     ran = len(result.ran)
     if result.failed:
@@ -317,6 +334,22 @@ def clean(ctx, stages, prune_cache, everything):
             click.echo(f"removed {store.prune(keep)} cache entr(y/ies)")
     finally:
         lock.release()
+
+
+@main.command("check-capture")
+@click.argument("path", type=click.Path(path_type=Path))
+@click.pass_context
+def check_capture(ctx, path):
+    """Validate a capture folder (the same checks as the ingest stage). Exit 0 when valid."""
+    from stages.capture.format import validate_capture
+
+    problems = validate_capture(path)
+    for problem in problems:
+        click.echo(f"error: {problem}", err=True)
+    if problems:
+        click.echo(f"{path}: {len(problems)} problem(s)", err=True)
+        ctx.exit(EXIT_USAGE)
+    click.echo(f"{path}: valid capture")
 
 
 @main.command("stages")

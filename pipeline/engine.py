@@ -178,6 +178,11 @@ class Engine:
                     wall = time.perf_counter() - t0
                     log = str(self._log_path(name))
                     if kind == "done":
+                        attempt = event[2].pop("_attempt_dir", None)
+                        if attempt is not None:       # a Dask attempt wrote beside tmp
+                            _remove_attempts(tmp, keep=Path(attempt))
+                            _remove_tree(tmp)
+                            tmp = Path(attempt)
                         try:
                             published[name] = self._publish(task, decision, tmp, event[2], wall)
                             outcomes[name] = TaskOutcome(name, "run", decision.reason, wall_s=wall,
@@ -189,6 +194,7 @@ class Engine:
                         outcomes[name] = TaskOutcome(name, "run", decision.reason, "failed", wall,
                                                      error=event[2], log=log)
                     if outcomes[name].status == "failed":
+                        _remove_attempts(tmp)
                         _remove_tree(tmp)
                         stop = stop or not keep_going
                     self.reporter.finished(outcomes[name])
@@ -264,6 +270,13 @@ class Engine:
         tmp.write_text(json.dumps(record, indent=2, sort_keys=True))
         os.replace(tmp, last)
         return path
+
+
+def _remove_attempts(tmp: Path, keep: Path | None = None) -> None:
+    """Remove attempt folders of a task (a retried Dask task leaves its dead attempts)."""
+    for attempt in tmp.parent.glob(f"{tmp.name}-a*"):
+        if keep is None or attempt != keep:
+            _remove_tree(attempt)
 
 
 def _remove_tree(path: Path) -> None:
