@@ -7,7 +7,7 @@ DEMO      := examples/demo/avatarbake.toml
 JOBS      ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup demo test test-fast bench clean capture help
+.PHONY: setup test-extras demo test test-fast bench clean capture help
 
 help:
 	@echo "make setup   - create .venv and install avatarbake (editable) with its extras"
@@ -26,13 +26,21 @@ $(BIN)/.avatarbake-setup: pyproject.toml
 
 setup: $(BIN)/.avatarbake-setup
 
+# NVIDIA's gsplat2usd pins its own numpy: it lives in its own venv, used by the .ply test.
+.venv-gsplat2usd/.stamp:
+	$(PYTHON) -m venv .venv-gsplat2usd
+	.venv-gsplat2usd/bin/python -m pip install -q 'gsplat2usd[usd]==0.1.5'
+	@touch $@
+
+test-extras: .venv-gsplat2usd/.stamp
+
 demo: setup
 	$(BIN)/avatarbake -p $(DEMO) build -j $(JOBS)
 
-test: setup
+test: setup test-extras
 	$(BIN)/python -m pytest -q tests
 
-test-fast: setup
+test-fast: setup test-extras
 	$(BIN)/python -m pytest -q -m "not slow" tests
 
 bench: setup
