@@ -7,7 +7,7 @@ DEMO      := examples/demo/avatarbake.toml
 JOBS      ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test-extras demo test test-fast bench clean capture help
+.PHONY: setup blender-venv test-extras demo test test-fast bench clean capture help
 
 help:
 	@echo "make setup   - create .venv and install avatarbake (editable) with its extras"
@@ -32,7 +32,16 @@ setup: $(BIN)/.avatarbake-setup
 	.venv-gsplat2usd/bin/python -m pip install -q 'gsplat2usd[usd]==0.1.5'
 	@touch $@
 
-test-extras: .venv-gsplat2usd/.stamp
+# Blender (bpy 4.5 LTS) pins numpy<2 and Python 3.11: its own venv, called as a subprocess
+# by the synthetic-capture renderer and the DCC import test (the [dcc] extra).
+.venv-blender/.stamp:
+	$(PYTHON) -m venv .venv-blender
+	.venv-blender/bin/python -m pip install -q 'bpy==4.5.*'
+	@touch $@
+
+blender-venv: .venv-blender/.stamp
+
+test-extras: .venv-gsplat2usd/.stamp .venv-blender/.stamp
 
 demo: setup
 	$(BIN)/avatarbake -p $(DEMO) build -j $(JOBS)
