@@ -1,0 +1,469 @@
+"""Warp kernels of the hybrid Lagrangian/Eulerian cloth MPM step.
+
+Layout: B instances of one garment. Vertex arrays are flat (B*V), element arrays (B*T), grid
+arrays (B*N) with N = nx*ny*nz nodes per instance; instance b's grid starts at origin[b].
+"""
+
+import warp as wp
+
+# Quadratic B-spline: MLS/APIC inertia D_p = dx^2/4 I, so grad w_ip ~= w_ip * 4/dx^2 (x_i - x_p).
+APIC_SCALE = 4.0
+
+
+@wp.func
+def bspline_weight(fx: float, i: int) -> float:
+    if i == 0:
+        return 0.5 * (1.5 - fx) * (1.5 - fx)
+    if i == 1:
+        return 0.75 - (fx - 1.0) * (fx - 1.0)
+    return 0.5 * (fx - 0.5) * (fx - 0.5)
+
+
+@wp.func
+def stencil_base(local: wp.vec3) -> wp.vec3i:
+    return wp.vec3i(int(wp.floor(local[0] - 0.5)), int(wp.floor(local[1] - 0.5)), int(wp.floor(local[2] - 0.5)))
+
+
+@wp.func
+def node_index(b: int, base: wp.vec3i, i: int, j: int, k: int, dims: wp.vec3i) -> int:
+    """Flat node index, or -1 when the node lies outside instance b's grid."""
+    gi = base[0] + i
+    gj = base[1] + j
+    gk = base[2] + k
+    if gi < 0 or gj < 0 or gk < 0 or gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
+        return -1
+    return ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk
+
+
+@wp.func
+def col(m: wp.mat33, j: int) -> wp.vec3:
+    return wp.vec3(m[0, j], m[1, j], m[2, j])
+
+
+# --------------------------------------------------------------------------- constitutive model
+
+
+@wp.func
+def gram_schmidt_q(f: wp.mat33) -> wp.mat33:
+    """Q of F = QR with r11, r22 > 0 and det Q = +1 (q3 = q1 x q2, so r33 < 0 means inverted)."""
+    f1 = col(f, 0)
+    f2 = col(f, 1)
+    q1 = wp.vec3(1.0, 0.0, 0.0)
+    if wp.length(f1) > 1.0e-12:
+        q1 = wp.normalize(f1)
+    u2 = f2 - wp.dot(q1, f2) * q1
+    if wp.length(u2) < 1.0e-12:
+        # Collapsed triangle: any direction orthogonal to q1 keeps Q a rotation.
+        a = wp.vec3(0.0, 1.0, 0.0)
+        if wp.abs(q1[1]) > 0.9:
+            a = wp.vec3(0.0, 0.0, 1.0)
+        u2 = a - wp.dot(q1, a) * q1
+    q2 = wp.normalize(u2)
+    q3 = wp.cross(q1, q2)
+    return wp.matrix_from_cols(q1, q2, q3)
+
+
+@wp.func
+def clamp_diag(r: wp.mat33) -> wp.mat33:
+    """R with its diagonal kept away from 0 so R^-T stays finite on collapsed elements."""
+    out = r
+    for i in range(3):
+        d = r[i, i]
+        if wp.abs(d) < 1.0e-2:
+            if d < 0.0:
+                out[i, i] = -1.0e-2
+            else:
+                out[i, i] = 1.0e-2
+    return out
+
+
+@wp.func
+def polar_rotation_2d(a: float, b: float, c: float, d: float) -> wp.vec2:
+    """(cos, sin) of the rotation of the 2x2 polar decomposition of [[a, b], [c, d]]."""
+    x = a + d
+    y = c - b
+    n = wp.sqrt(x * x + y * y)
+    if n < 1.0e-12:
+        return wp.vec2(1.0, 0.0)
+    return wp.vec2(x / n, y / n)
+
+
+@wp.func
+def qr_energy_gradient(r: wp.mat33, mu: float, lam: float, gamma: float, kappa: float) -> wp.mat33:
+    """dpsi/dR (upper triangular) of in-plane fixed-corotated + shear + compression-only normal."""
+    r11 = r[0, 0]
+    r12 = r[0, 1]
+    r22 = r[1, 1]
+    cs = polar_rotation_2d(r11, r12, 0.0, r22)
+    # U = [[c, -s], [s, c]]; fixed-corotated: 2 mu (R^ - U) + lam (J - 1) cof(R^)
+    j = r11 * r22
+    g = wp.mat33(0.0)
+    g[0, 0] = 2.0 * mu * (r11 - cs[0]) + lam * (j - 1.0) * r22
+    g[0, 1] = 2.0 * mu * (r12 + cs[1])
+    g[1, 1] = 2.0 * mu * (r22 - cs[0]) + lam * (j - 1.0) * r11
+    g[0, 2] = gamma * r[0, 2]
+    g[1, 2] = gamma * r[1, 2]
+    r33 = r[2, 2]
+    if r33 < 1.0:
+        g[2, 2] = -kappa * (1.0 - r33) * (1.0 - r33)
+    return g
+
+
+@wp.func
+def qr_energy(r: wp.mat33, mu: float, lam: float, gamma: float, kappa: float) -> float:
+    r11 = r[0, 0]
+    r12 = r[0, 1]
+    r22 = r[1, 1]
+    cs = polar_rotation_2d(r11, r12, 0.0, r22)
+    j = r11 * r22
+    e = (r11 - cs[0]) * (r11 - cs[0]) + (r12 + cs[1]) * (r12 + cs[1])
+    e += cs[1] * cs[1] + (r22 - cs[0]) * (r22 - cs[0])
+    psi = mu * e + 0.5 * lam * (j - 1.0) * (j - 1.0)
+    psi += 0.5 * gamma * (r[0, 2] * r[0, 2] + r[1, 2] * r[1, 2])
+    r33 = r[2, 2]
+    if r33 < 1.0:
+        psi += kappa / 3.0 * (1.0 - r33) * (1.0 - r33) * (1.0 - r33)
+    return psi
+
+
+@wp.func
+def anisotropic_pk1(f: wp.mat33, mu: float, lam: float, gamma: float, kappa: float) -> wp.mat33:
+    """P = Q A R^-T, A = (dpsi/dR) R^T made symmetric from its upper triangle (QR-energy rule)."""
+    q = gram_schmidt_q(f)
+    r = wp.transpose(q) * f
+    g = qr_energy_gradient(r, mu, lam, gamma, kappa)
+    a = g * wp.transpose(r)
+    for i in range(3):
+        for k in range(i):
+            a[i, k] = a[k, i]
+    return q * a * wp.transpose(wp.inverse(clamp_diag(r)))
+
+
+@wp.func
+def fixed_corotated_pk1(f: wp.mat33, mu: float, lam: float) -> wp.mat33:
+    """Isotropic ablation: P = 2 mu (F - R) + lam (J - 1) J F^-T, on the full 3x3 F."""
+    u = wp.mat33()
+    s = wp.vec3()
+    v = wp.mat33()
+    wp.svd3(f, u, s, v)
+    # Make U, V proper rotations; an inverted F then shows as a negative smallest singular value.
+    if wp.determinant(u) < 0.0:
+        u = wp.matrix_from_cols(col(u, 0), col(u, 1), -col(u, 2))
+        s = wp.vec3(s[0], s[1], -s[2])
+    if wp.determinant(v) < 0.0:
+        v = wp.matrix_from_cols(col(v, 0), col(v, 1), -col(v, 2))
+        s = wp.vec3(s[0], s[1], -s[2])
+    rot = u * wp.transpose(v)
+    j = s[0] * s[1] * s[2]
+    # J F^-T written as the cofactor so that a collapsed F stays finite.
+    cof = u * wp.diag(wp.vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])) * wp.transpose(v)
+    return 2.0 * mu * (f - rot) + lam * (j - 1.0) * cof
+
+
+@wp.func
+def element_frame(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, d3: wp.vec3) -> wp.mat33:
+    return wp.matrix_from_cols(x1 - x0, x2 - x0, d3)
+
+
+@wp.kernel
+def element_stress(
+    x: wp.array(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    d3: wp.array(dtype=wp.vec3),
+    rest_inv: wp.array(dtype=wp.mat33),
+    volume: wp.array(dtype=float),
+    mu: wp.array(dtype=float),
+    lam: wp.array(dtype=float),
+    gamma: wp.array(dtype=float),
+    kappa: wp.array(dtype=float),
+    isotropic: wp.array(dtype=int),
+    n_verts: int,
+    n_tris: int,
+    vertex_force: wp.array(dtype=wp.vec3),
+    normal_stress: wp.array(dtype=wp.vec3),
+):
+    """In-plane stress -> Lagrangian vertex forces; normal column -> element stress for the grid."""
+    e = wp.tid()
+    b = e // n_tris
+    f = faces[e - b * n_tris]
+    i0 = b * n_verts + f[0]
+    i1 = b * n_verts + f[1]
+    i2 = b * n_verts + f[2]
+    fh = element_frame(x[i0], x[i1], x[i2], d3[e]) * rest_inv[e]
+    p = wp.mat33(0.0)
+    if isotropic[b] != 0:
+        p = fixed_corotated_pk1(fh, mu[b], lam[b])
+    else:
+        p = anisotropic_pk1(fh, mu[b], lam[b], gamma[b], kappa[b])
+    # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
+    g = volume[e] * p * wp.transpose(rest_inv[e])
+    f1 = -col(g, 0)
+    f2 = -col(g, 1)
+    wp.atomic_add(vertex_force, i1, f1)
+    wp.atomic_add(vertex_force, i2, f2)
+    wp.atomic_sub(vertex_force, i0, f1 + f2)
+    normal_stress[e] = col(g, 2)
+
+
+@wp.kernel
+def eval_pk1(
+    f: wp.array(dtype=wp.mat33),
+    params: wp.vec4,
+    isotropic: int,
+    p_out: wp.array(dtype=wp.mat33),
+    psi_out: wp.array(dtype=float),
+):
+    """Test hook: stress and energy density of given F (params = mu, lam, gamma, kappa)."""
+    i = wp.tid()
+    q = gram_schmidt_q(f[i])
+    r = wp.transpose(q) * f[i]
+    if isotropic != 0:
+        p_out[i] = fixed_corotated_pk1(f[i], params[0], params[1])
+    else:
+        p_out[i] = anisotropic_pk1(f[i], params[0], params[1], params[2], params[3])
+    psi_out[i] = qr_energy(r, params[0], params[1], params[2], params[3])
+
+
+# --------------------------------------------------------------------------- transfers
+
+
+@wp.kernel
+def p2g_vertices(
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    affine: wp.array(dtype=wp.mat33),
+    mass: wp.array(dtype=float),
+    force: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    dt: float,
+    n_verts: int,
+    grid_mass: wp.array(dtype=float),
+    grid_momentum: wp.array(dtype=wp.vec3),
+):
+    """APIC P2G of vertex mass and momentum, plus the impulse of the Lagrangian in-plane force."""
+    p = wp.tid()
+    b = p // n_verts
+    local = (x[p] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    m = mass[p]
+    impulse = dt * force[p]
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0:
+                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
+                    wp.atomic_add(grid_mass, n, w * m)
+                    wp.atomic_add(grid_momentum, n, w * (m * (v[p] + affine[p] * dpos) + impulse))
+
+
+@wp.kernel
+def p2g_element_stress(
+    elem_x: wp.array(dtype=wp.vec3),
+    d3: wp.array(dtype=wp.vec3),
+    normal_stress: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    dt: float,
+    n_tris: int,
+    grid_momentum: wp.array(dtype=wp.vec3),
+):
+    """Element particles carry no momentum: they add -dt dPsi/dd3 (grad w . d3) to the nodes."""
+    e = wp.tid()
+    b = e // n_tris
+    local = (elem_x[e] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0:
+                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
+                    wp.atomic_add(grid_momentum, n, (w * wp.dot(d3[e], dpos)) * s)
+
+
+@wp.kernel
+def grid_velocity(
+    grid_mass: wp.array(dtype=float),
+    grid_momentum: wp.array(dtype=wp.vec3),
+    gravity: wp.vec3,
+    dt: float,
+    damping: float,
+    grid_v: wp.array(dtype=wp.vec3),
+):
+    n = wp.tid()
+    m = grid_mass[n]
+    v = wp.vec3(0.0)
+    if m > 1.0e-15:
+        v = (grid_momentum[n] / m + dt * gravity) * wp.exp(-damping * dt)
+    grid_v[n] = v
+
+
+@wp.kernel
+def g2p_vertices(
+    x: wp.array(dtype=wp.vec3),
+    v_old: wp.array(dtype=wp.vec3),
+    grid_v: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    dt: float,
+    v_max: float,
+    n_verts: int,
+    x_out: wp.array(dtype=wp.vec3),
+    v_out: wp.array(dtype=wp.vec3),
+    affine_out: wp.array(dtype=wp.mat33),
+    fault: wp.array(dtype=int),
+):
+    """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead)."""
+    p = wp.tid()
+    b = p // n_verts
+    local = (x[p] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    v = wp.vec3(0.0)
+    c = wp.mat33(0.0)
+    outside = int(0)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0:
+                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
+                    gv = grid_v[n]
+                    v += w * gv
+                    c += (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos)
+                else:
+                    outside = 1
+    if outside != 0:
+        wp.atomic_or(fault, b, 4)
+    speed = wp.length(v)
+    if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
+        wp.atomic_or(fault, b, 1)
+        x_out[p] = x[p]
+        v_out[p] = wp.vec3(0.0)
+        affine_out[p] = wp.mat33(0.0)
+        return
+    if speed > v_max:
+        # Keep the particle inside its B-spline support; counts as a CFL violation.
+        wp.atomic_or(fault, b, 2)
+        v = v * (v_max / speed)
+        c = wp.mat33(0.0)
+    x_out[p] = x[p] + dt * v
+    v_out[p] = v
+    affine_out[p] = c
+
+
+@wp.kernel
+def update_elements(
+    x_new: wp.array(dtype=wp.vec3),
+    v_new: wp.array(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    elem_x: wp.array(dtype=wp.vec3),
+    d3: wp.array(dtype=wp.vec3),
+    rest_inv: wp.array(dtype=wp.mat33),
+    gamma: wp.array(dtype=float),
+    kappa: wp.array(dtype=float),
+    friction: wp.array(dtype=float),
+    isotropic: wp.array(dtype=int),
+    grid_v: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    dt: float,
+    n_verts: int,
+    n_tris: int,
+    elem_x_out: wp.array(dtype=wp.vec3),
+    elem_v_out: wp.array(dtype=wp.vec3),
+    d3_out: wp.array(dtype=wp.vec3),
+):
+    """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping."""
+    e = wp.tid()
+    b = e // n_tris
+    f = faces[e - b * n_tris]
+    i0 = b * n_verts + f[0]
+    i1 = b * n_verts + f[1]
+    i2 = b * n_verts + f[2]
+    local = (elem_x[e] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    grad_v = wp.mat33(0.0)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0:
+                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
+                    grad_v += (w * APIC_SCALE / (dx * dx)) * wp.outer(grid_v[n], dpos)
+    d = d3[e] + dt * (grad_v * d3[e])
+    elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
+    elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
+    if isotropic[b] == 0:
+        fh = element_frame(x_new[i0], x_new[i1], x_new[i2], d) * rest_inv[e]
+        q = gram_schmidt_q(fh)
+        r = wp.transpose(q) * fh
+        r13 = r[0, 2]
+        r23 = r[1, 2]
+        r33 = r[2, 2]
+        if r33 > 1.0:
+            # Separation: the layer is free to open, no tension along the normal, no shear.
+            r33 = 1.0
+            r13 = 0.0
+            r23 = 0.0
+        else:
+            # Friction cone: shear traction gamma |r_s| bounded by c_f times the normal traction.
+            shear = gamma[b] * wp.sqrt(r13 * r13 + r23 * r23)
+            bound = friction[b] * kappa[b] * (1.0 - r33) * (1.0 - r33)
+            if shear > bound:
+                s = bound / shear
+                r13 = r13 * s
+                r23 = r23 * s
+        d = q * wp.vec3(r13, r23, r33)
+    if not wp.isfinite(d[0] + d[1] + d[2]):
+        d = d3[e]
+    d3_out[e] = d
+
+
+# --------------------------------------------------------------------------- grid placement
+
+
+@wp.kernel
+def particle_bounds(
+    x: wp.array(dtype=wp.vec3),
+    n_verts: int,
+    lo: wp.array2d(dtype=float),
+    hi: wp.array2d(dtype=float),
+):
+    p = wp.tid()
+    b = p // n_verts
+    q = x[p]
+    for c in range(3):
+        wp.atomic_min(lo, b, c, q[c])
+        wp.atomic_max(hi, b, c, q[c])
+
+
+@wp.kernel
+def centre_grid(
+    lo: wp.array2d(dtype=float),
+    hi: wp.array2d(dtype=float),
+    dims: wp.vec3i,
+    dx: float,
+    origin: wp.array(dtype=wp.vec3),
+):
+    """Grid origin on the dx lattice so that the garment's box sits in the middle of the grid."""
+    b = wp.tid()
+    o = wp.vec3(0.0)
+    for c in range(3):
+        centre = 0.5 * (lo[b, c] + hi[b, c])
+        o[c] = (wp.floor(centre / dx) - float(dims[c] / 2)) * dx
+    origin[b] = o

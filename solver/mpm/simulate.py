@@ -1,0 +1,264 @@
+"""simulate_garment: drive the cloth MPM with a per-frame body mesh sequence, frame by frame."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import warp as wp
+
+from . import collider as col
+from .model import Control, build_model, clone_state, initial_state
+from .solver import FAULT_CFL, FAULT_NONFINITE, FAULT_OUTSIDE_GRID, MPMSolver, SolverConfig
+
+STRETCH_LIMIT = 3.0  # DESIGN.md success definition: no edge beyond 3x its rest length
+
+
+@dataclasses.dataclass
+class SimResult:
+    positions: np.ndarray  # (B, N, V, 3) float32; frame 0 is the initial state
+    velocities: np.ndarray  # (B, N, V, 3)
+    ok: np.ndarray  # (B, N) bool, DESIGN.md success definition per frame
+    reasons: list  # [B][N] str, "" where ok
+    warnings: list  # [B][N] str: CFL clamp / left grid (not failures by definition)
+    max_edge_stretch: np.ndarray  # (B, N)
+    max_depth: np.ndarray  # (B, N) deepest non-attached vertex inside the body [m]
+    substeps: np.ndarray  # (N-1,) substeps actually taken per frame
+    timing: dict
+    final_d3: np.ndarray | None = None  # (B, T, 3) element material normal directions at the end
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.ok.all(axis=1)
+
+    def first_failure(self, b: int = 0):
+        bad = np.nonzero(~self.ok[b])[0]
+        return None if bad.size == 0 else (int(bad[0]), self.reasons[b][int(bad[0])])
+
+
+def edge_stretch(x: np.ndarray, edges: np.ndarray, rest_len: np.ndarray) -> float:
+    if edges.shape[0] == 0:
+        return 1.0
+    cur = np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1)
+    valid = rest_len > 1e-9
+    if not valid.any():
+        return 1.0
+    return float(np.max(cur[valid] / rest_len[valid]))
+
+
+def spread_speed(v: np.ndarray, near_body: bool) -> float:
+    """Bound on how fast the garment's box can grow: relative vertex speed, or (when a body can
+    stop part of it) the full speed. A uniformly translating garment is followed by re-centring."""
+    if v.size == 0:
+        return 0.0
+    if near_body:
+        return col.max_speed(v)
+    rel = v - v.mean(axis=-2, keepdims=True)
+    return col.max_speed(rel)
+
+
+class BodyDepthProbe:
+    """Per-frame check of how deep garment vertices sit inside the body (winding number)."""
+
+    def __init__(self, body_faces: np.ndarray, n_body_verts: int, device: str):
+        self.device = device
+        self.enabled = body_faces.shape[0] > 0
+        if self.enabled:
+            self.points = wp.zeros(n_body_verts, dtype=wp.vec3, device=device)
+            self.indices = wp.array(body_faces.reshape(-1).astype(np.int32), dtype=int, device=device)
+            self.mesh = None
+
+    def depths(self, body_x: np.ndarray, x: wp.array) -> np.ndarray:
+        if not self.enabled:
+            return np.zeros(len(x))
+        self.points.assign(body_x.astype(np.float32))
+        if self.mesh is None:
+            self.mesh = wp.Mesh(points=self.points, indices=self.indices)
+        else:
+            self.mesh.refit()
+        out = wp.zeros(len(x), dtype=float, device=self.device)
+        wp.launch(col.penetration_depth, dim=len(x), inputs=[self.mesh.id, x, 1.0e6, out], device=self.device)
+        return out.numpy()
+
+
+def push_out(model, state, body_x: np.ndarray, offset: float, device: str) -> int:
+    """Move state vertices that lie inside the body (winding number) just outside it."""
+    pts = wp.array(body_x.astype(np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(model.body_faces_np.reshape(-1).astype(np.int32), dtype=int, device=device)
+    mesh = wp.Mesh(points=pts, indices=idx)
+    out = wp.clone(state.x)
+    moved = wp.zeros(1, dtype=int, device=device)
+    wp.launch(col.push_out_of_body, dim=len(state.x), inputs=[mesh.id, state.x, offset, out, moved], device=device)
+    shape = (model.n_instances, model.n_verts, 3)
+    x_old = state.x.numpy().reshape(shape).copy()  # numpy() is a view on CPU
+    x = out.numpy().reshape(shape)
+    x[:, model.att_vertex_np] = x_old[:, model.att_vertex_np]  # attached vertices stay on the body
+    state.x.assign(x.reshape(-1, 3))
+    return int(np.any(x != x_old, axis=-1).sum())
+
+
+def simulate_garment(
+    rest_vertices,
+    faces,
+    attachment,
+    body_faces,
+    body_frames,
+    fps: float,
+    materials,
+    dx: float,
+    substeps: int = 400,
+    device: str = "cpu",
+    initial_vertices=None,
+    initial_velocities=None,
+    progress=None,
+    config: SolverConfig | None = None,
+    check_depth: bool = True,
+    resolve_initial_penetration: bool = False,
+) -> SimResult:
+    """Simulate B = len(materials) instances of one garment over N body frames, one launch per kernel.
+
+    rest_vertices (V,3): rest shape before rest_shape_alpha; initial_vertices (V,3) or (B,V,3):
+    the start positions (default: rest_vertices, unscaled). attachment: (vertex_ids, body_tri_ids,
+    barycentrics) or None. body_faces (Fb,3), body_frames (N,Vb,3) [m]. substeps: requested per
+    frame; raised per frame to satisfy the CFL and elastic bounds. progress(frame, n_frames).
+    resolve_initial_penetration: before simulating, move start vertices found inside the body
+    (frame 0) to the closest surface point + dx/2; the count is in timing["pushed_out_vertices"].
+    """
+    t_start = time.perf_counter()
+    frames = np.asarray(body_frames, dtype=np.float64)
+    if frames.ndim != 3 or frames.shape[2] != 3 or frames.shape[0] < 1:
+        raise ValueError("body_frames must be (N, Vb, 3)")
+    if not np.all(np.isfinite(frames)):
+        raise ValueError("body_frames contain non-finite values")
+    if not (fps > 0 and substeps >= 1):
+        raise ValueError("fps must be > 0 and substeps >= 1")
+    rest = np.asarray(rest_vertices, dtype=np.float64)
+    model = build_model(rest, faces, materials, attachment, body_faces, device=device)
+    cfg = config or SolverConfig()
+    solver = MPMSolver(model, dx, cfg)
+    x0 = rest if initial_vertices is None else initial_vertices
+    s0 = initial_state(model, x0, initial_velocities)
+    pushed = 0
+    if resolve_initial_penetration and model.n_body_faces:
+        pushed = push_out(model, s0, frames[0], 0.5 * dx, device)
+        s0 = initial_state(model, s0.x.numpy().reshape(model.n_instances, model.n_verts, 3), initial_velocities)
+    s1 = clone_state(s0)
+    control = Control(
+        body_x=wp.array(frames[0].astype(np.float32), dtype=wp.vec3, device=device),
+        body_v=wp.zeros(frames.shape[1], dtype=wp.vec3, device=device),
+        sample_face=wp.zeros(0, dtype=int, device=device),
+        sample_bary=wp.zeros(0, dtype=wp.vec3, device=device),
+    )
+    probe = BodyDepthProbe(model.body_faces_np, frames.shape[1], device) if check_depth else BodyDepthProbe(np.zeros((0, 3), np.int32), 0, device)
+    attached = np.zeros(model.n_verts, dtype=bool)
+    attached[model.att_vertex_np] = True
+
+    n_frames, b, n_v = frames.shape[0], model.n_instances, model.n_verts
+    pos = np.zeros((b, n_frames, n_v, 3), dtype=np.float32)
+    vel = np.zeros_like(pos)
+    ok = np.ones((b, n_frames), dtype=bool)
+    reasons = [[""] * n_frames for _ in range(b)]
+    warns = [[""] * n_frames for _ in range(b)]
+    stretch = np.ones((b, n_frames))
+    depth = np.zeros((b, n_frames))
+    n_sub = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
+    frame_s = np.zeros(max(n_frames - 1, 0))
+    faces_used = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
+    frame_dt = 1.0 / fps
+    g = float(np.linalg.norm(model.gravity))
+
+    def record(n, x_np, v_np, body_x):
+        pos[:, n] = x_np
+        vel[:, n] = v_np
+        d = probe.depths(body_x, s0.x).reshape(b, n_v) if check_depth else np.zeros((b, n_v))
+        d[:, attached] = 0.0
+        for i in range(b):
+            why = []
+            if not np.all(np.isfinite(x_np[i])):
+                why.append("non-finite positions")
+            stretch[i, n] = edge_stretch(x_np[i], model.edges_np, model.rest_edge_len[i])
+            if stretch[i, n] > STRETCH_LIMIT:
+                why.append(f"edge stretch {stretch[i, n]:.2f}x > {STRETCH_LIMIT:.0f}x rest")
+            depth[i, n] = float(d[i].max()) if n_v else 0.0
+            if depth[i, n] > dx:
+                why.append(f"vertex {depth[i, n] * 100:.1f} cm inside the body (> dx = {dx * 100:.1f} cm)")
+            if why:
+                ok[i, n] = False
+                reasons[i][n] = f"frame {n}: " + "; ".join(why)
+
+    x_np = s0.x.numpy().reshape(b, n_v, 3)
+    v_np = s0.v.numpy().reshape(b, n_v, 3)
+    record(0, x_np, v_np, frames[0])
+    for n in range(n_frames - 1):
+        t0 = time.perf_counter()
+        bx0, bx1 = frames[n], frames[n + 1]
+        bv = (bx1 - bx0) * fps
+        v_garment = col.max_speed(v_np) + g * frame_dt
+        dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
+        near_body = model.n_body_faces > 0
+        solver.fit_grid(s0, expected_growth=spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est))
+        # Body faces that can reach any instance's grid during this frame.
+        glo, ghi = solver.grid_box()
+        reach = v_garment * frame_dt + 2.0 * dx
+        box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
+        fids = col.cull_faces(bx0, bx1, model.body_faces_np, box_lo, box_hi)
+        faces_used[n] = fids.size
+        # samples are laid at the frame's start: keep those the body can carry into the box
+        travel = col.max_speed(bv) * frame_dt if bv.size else 0.0
+        sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, lo=box_lo - travel, hi=box_hi + travel)
+        control.sample_face = wp.array(sf, dtype=int, device=device)
+        control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
+        control.n_samples = int(sf.size)
+        control.body_x.assign(bx0.astype(np.float32))
+        control.body_v.assign(bv.astype(np.float32))
+        used = np.unique(model.body_faces_np[fids]) if fids.size else np.zeros(0, np.int64)
+        v_body = col.max_speed(bv[used]) if used.size else 0.0
+        dt_max = solver.max_dt(max(v_garment, v_body))
+        steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
+        n_sub[n] = steps
+        dt = frame_dt / steps
+        for i in range(steps):
+            if i and i % cfg.check_every == 0:
+                # host check of the grid size: the garment may spread, not only translate
+                v_now = spread_speed(s0.v.numpy().reshape(b, n_v, 3), near_body) + g * cfg.check_every * dt
+                solver.fit_grid(s0, expected_growth=v_now * cfg.check_every * dt)
+            solver.step(s0, s1, control, dt)
+            solver.advance_control(control, dt)
+            s0, s1 = s1, s0
+        faults = solver.read_faults()
+        x_np = s0.x.numpy().reshape(b, n_v, 3)
+        v_np = s0.v.numpy().reshape(b, n_v, 3)
+        frame_s[n] = time.perf_counter() - t0
+        record(n + 1, x_np, v_np, bx1)
+        for i in range(b):
+            f = int(faults[i])
+            if f & FAULT_NONFINITE:
+                ok[i, n + 1] = False
+                reasons[i][n + 1] = (reasons[i][n + 1] or f"frame {n + 1}: ") + "; non-finite step result (last finite state kept)"
+            w = []
+            if f & FAULT_CFL:
+                w.append("speed clamped to dx/dt")
+            if f & FAULT_OUTSIDE_GRID:
+                w.append("vertex near grid border")
+            warns[i][n + 1] = "; ".join(w)
+        if progress is not None:
+            progress(n + 1, n_frames)
+    timing = {
+        "total_s": time.perf_counter() - t_start,
+        "frame_s": frame_s.tolist(),
+        "grid_dims": list(solver.dims),
+        "grid_nodes_per_instance": solver.n_nodes,
+        "grid_bytes": solver.grid_bytes(),
+        "particle_bytes": solver.particle_bytes(),
+        "grid_reallocations": solver.grid_reallocations,
+        "body_faces_total": int(model.n_body_faces),
+        "body_faces_used": faces_used.tolist(),
+        "elastic_dt": solver.elastic_dt(),
+        "instances": b,
+        "pushed_out_vertices": pushed,
+        "device": str(device),
+    }
+    d3 = s0.d3.numpy().reshape(b, model.n_tris, 3)
+    return SimResult(pos, vel, ok, reasons, warns, stretch, depth, n_sub, timing, d3)

@@ -1,0 +1,24 @@
+"""Same code path on CUDA (skipped where Warp sees no GPU; run it on the device machine)."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from solver.mpm import SolverConfig, simulate_garment
+from solver_scenes import CLOTH, icosphere, sheet, static_frames
+
+HAS_CUDA = wp.is_cuda_available()
+
+
+@pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
+def test_cuda_matches_cpu():
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    frames = static_frames(sv, 6)
+    mats = [CLOTH, CLOTH.replace(isotropic=True)]
+    cfg = SolverConfig(margin_cells=4)
+    cpu = simulate_garment(v, f, None, sf, frames, 25.0, mats, 0.025, 40, device="cpu", config=cfg)
+    gpu = simulate_garment(v, f, None, sf, frames, 25.0, mats, 0.025, 40, device="cuda:0", config=cfg)
+    assert gpu.success.all() and cpu.success.all()
+    # GPU atomics sum in another order: agreement to float accumulation, not bitwise
+    assert np.abs(gpu.positions - cpu.positions).max() < 1e-3
