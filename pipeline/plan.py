@@ -7,7 +7,6 @@ key, so an upstream that reruns and produces the same bytes does not cascade dow
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +56,8 @@ def expand(project: Project) -> dict[str, Task]:
                         params=params,
                         publish=publish_dir(project.out, stage_name,
                                             None if motion is None else motion["name"]))
-            for input_name, need in cls.needs(params, project).items():
+            declared = cls.needs(params, project, motion) if cls.fan_out else cls.needs(params, project)
+            for input_name, need in declared.items():
                 if isinstance(need, ProjectPath):
                     where = f"{project.file}: [{cls.table()}] input {input_name!r}"
                     path = resolve_inside(project.dir, need.path, where)
@@ -177,10 +177,3 @@ def decide(task: Task, version: int, input_digests: dict[str, str], store: Store
     return Decision("run", reason, key, input_digests)
 
 
-def upstream_digest(task_name_: str, store: Store, published: dict[str, dict]) -> str | None:
-    manifest = published.get(task_name_)
-    return None if manifest is None else manifest["output_digest"]
-
-
-def dataclass_fields(params: Any) -> list[str]:
-    return [f.name for f in dataclasses.fields(params)]

@@ -78,7 +78,8 @@ class Stage:
         return True
 
     @classmethod
-    def needs(cls, params: Any, project: Any) -> dict[str, Input]:
+    def needs(cls, params: Any, project: Any, motion: dict | None = None) -> dict[str, Input]:
+        """Inputs by name. Fan-out stages are called once per motion with its [[motion]] entry."""
         return {}
 
     def run(self, ctx: "Context") -> None:  # pragma: no cover - abstract

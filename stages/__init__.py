@@ -4,4 +4,12 @@ Order matters only for display; the engine orders tasks by their dependencies.
 """
 
 STAGE_MODULES: list[str] = [
+    "stages.ingest",
+    "stages.rig",
+    "stages.garment",
+    "stages.fit_physics",
+    "stages.asset",
+    "stages.simulate",
+    "stages.bake",
+    "stages.eval_physics",
 ]

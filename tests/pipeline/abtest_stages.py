@@ -85,7 +85,7 @@ class Scale(Stage):
     outputs = ("value.json",)
 
     @classmethod
-    def needs(cls, params, project):
+    def needs(cls, params, project, motion=None):
         return {"x": StageOutput("shift")}
 
     def run(self, ctx):

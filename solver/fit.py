@@ -1,0 +1,175 @@
+"""Levenberg–Marquardt on a residual vector whose evaluations come in batches.
+
+The garment simulator runs several parameter sets in one launch, so each iteration asks for
+one batch holding the current point and its forward-difference neighbours (the Jacobian), then
+one batch of trial steps at several damping values; the best trial is accepted if it lowers
+the cost. Parameters live in a transformed space (e.g. log E) chosen by the caller.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+# evaluate(thetas (B, P)) -> residuals (B, R); rows of non-finite values mark failed runs.
+BatchResiduals = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class FitResult:
+    theta: np.ndarray
+    cost: float                         # 0.5 * |r|^2 / R  (half the mean squared residual)
+    history: list = field(default_factory=list)
+    iterations: int = 0
+    evaluations: int = 0                # single simulations run (batch members)
+    batches: int = 0                    # batched launches
+    converged: bool = False
+    jacobian_singular_values: np.ndarray | None = None
+    wall_s: float = 0.0
+
+
+def _cost(r: np.ndarray) -> float:
+    if not np.all(np.isfinite(r)):
+        return float("inf")
+    return 0.5 * float(r @ r) / max(len(r), 1)
+
+
+def levenberg_marquardt(evaluate: BatchResiduals, theta0, steps, lower=None, upper=None,
+                        max_iterations: int = 30, dampings=(1e-3, 1e-1, 1e1),
+                        rel_tolerance: float = 1e-4, progress=None) -> FitResult:
+    """Minimise |r(theta)|^2 with forward-difference Jacobians, batched.
+
+    steps: finite-difference step per parameter (in theta's space). lower/upper: box bounds.
+    Stops when the relative cost decrease of an accepted step is below rel_tolerance, when
+    no trial improves at the largest damping, or after max_iterations.
+    """
+    started = time.perf_counter()
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    steps = np.asarray(steps, dtype=np.float64)
+    n = len(theta)
+    lo = np.full(n, -np.inf) if lower is None else np.asarray(lower, float)
+    hi = np.full(n, np.inf) if upper is None else np.asarray(upper, float)
+    result = FitResult(theta=theta, cost=float("inf"))
+    cost = None
+    for iteration in range(max_iterations):
+        # Forward differences step away from the nearer bound so every probe is in the box.
+        signs = np.where(theta + steps <= hi, 1.0, -1.0)
+        probes = np.vstack([theta] + [theta + signs[i] * steps[i] * np.eye(n)[i] for i in range(n)])
+        residuals = evaluate(probes)
+        result.batches += 1
+        result.evaluations += len(probes)
+        r0 = residuals[0]
+        cost = _cost(r0)
+        if not np.isfinite(cost):
+            raise FloatingPointError(f"simulation failed at the current parameters {theta}")
+        jac = np.stack([(residuals[i + 1] - r0) / (signs[i] * steps[i]) for i in range(n)], axis=1)
+        if not np.all(np.isfinite(jac)):
+            bad = [i for i in range(n) if not np.all(np.isfinite(jac[:, i]))]
+            jac[:, bad] = 0.0
+        result.jacobian_singular_values = np.linalg.svd(jac / np.sqrt(len(r0)), compute_uv=False)
+        jtj, jtr = jac.T @ jac, jac.T @ r0
+        scale = np.maximum(np.diag(jtj), 1e-12 * max(np.max(np.diag(jtj)), 1e-30))
+        trials = []
+        for damping in dampings:
+            delta = np.linalg.solve(jtj + damping * np.diag(scale), -jtr)
+            trials.append(np.clip(theta + delta, lo, hi))
+        trials = np.vstack(trials)
+        trial_costs = [_cost(r) for r in evaluate(trials)]
+        result.batches += 1
+        result.evaluations += len(trials)
+        best = int(np.argmin(trial_costs))
+        record = {"iteration": iteration, "theta": theta.tolist(), "cost": cost,
+                  "trial_costs": trial_costs, "singular_values": result.jacobian_singular_values.tolist()}
+        result.history.append(record)
+        result.iterations = iteration + 1
+        if progress:
+            progress(iteration + 1, max_iterations, cost)
+        if trial_costs[best] >= cost:
+            result.converged = True          # no damping improves: at a (local) minimum
+            break
+        decrease = (cost - trial_costs[best]) / max(cost, 1e-300)
+        theta, cost = trials[best], trial_costs[best]
+        if decrease < rel_tolerance:
+            result.converged = True
+            break
+    result.theta, result.cost = theta, float(cost)
+    result.wall_s = time.perf_counter() - started
+    return result
+
+
+@dataclass
+class GarmentFit:
+    material: object                    # the fitted GarmentMaterial
+    fit: FitResult
+    parametrisation: list
+    initial_theta: list
+    scan: list                          # [(log10 E, cost)] of the coarse scan
+    substeps: int                       # substeps per frame every fitting simulation used
+
+
+def elastic_substeps(rest_vertices, faces, material, dx: float, fps: float) -> int:
+    """Substeps per frame the elastic CFL bound needs for ``material`` (no simulation run)."""
+    import math
+
+    from solver.mpm import MPMSolver, build_model
+
+    model = build_model(rest_vertices, faces, [material], device="cpu")
+    return int(math.ceil((1.0 / fps) / MPMSolver(model, dx).elastic_dt() - 1e-9))
+
+
+def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frames, fps, tracked,
+                        base_material, dx: float, substeps: int, device: str = "cpu",
+                        iterations: int = 30, fit_alpha: bool = True, progress=None,
+                        scan_decades=(-1.5, -1.0, -0.5, 0.0, 0.5), half_width: float = 0.5) -> GarmentFit:
+    """Fit theta = (log10 E[, alpha]) so the simulated garment matches ``tracked`` (N, V, 3).
+
+    Density, shear and normal stiffness stay at ``base_material``'s values: only stiffness to
+    density ratios are identifiable (see stages/fit_physics.py). Frame 0 of ``tracked`` is the
+    start state; the residual is every later frame's vertex positions, in metres.
+
+    The sway of a garment makes the loss oscillate in E, so a batched coarse scan over
+    ``scan_decades`` (relative to the base E) picks the basin, then LM refines within
+    +-half_width decades of it. Every simulation of the refinement uses one substep count, the
+    one the stiffest allowed E needs: the explicit solver's result depends on dt, and letting dt
+    follow E would put steps in the loss that finite differences read as slopes.
+    """
+    import math
+
+    from solver.mpm import simulate_garment
+
+    tracked = np.asarray(tracked, dtype=np.float64)
+
+    def materials(thetas):
+        mats = []
+        for theta in thetas:
+            kw = {"youngs_modulus": float(10.0 ** theta[0])}
+            if fit_alpha:
+                kw["rest_shape_alpha"] = float(theta[1])
+            mats.append(base_material.replace(**kw))
+        return mats
+
+    def residuals(thetas, steps):
+        result = simulate_garment(rest_vertices, faces, attachment, body_faces, body_frames, fps,
+                                  materials(thetas), dx=dx, substeps=steps, device=device,
+                                  initial_vertices=tracked[0], resolve_initial_penetration=True)
+        rows = (result.positions[:, 1:].astype(np.float64) - tracked[None, 1:]).reshape(len(thetas), -1)
+        rows[~result.ok.all(axis=1)] = np.nan
+        return rows
+
+    log_e = math.log10(base_material.youngs_modulus)
+    alpha0 = [base_material.rest_shape_alpha] if fit_alpha else []
+    scan_thetas = np.array([[log_e + d] + alpha0 for d in scan_decades])
+    scan_costs = [_cost(r) for r in residuals(scan_thetas, substeps)]
+    start = scan_thetas[int(np.argmin(scan_costs))]
+    lower = [start[0] - half_width] + ([0.8] if fit_alpha else [])
+    upper = [start[0] + half_width] + ([1.2] if fit_alpha else [])
+    fixed_steps = max(int(substeps), elastic_substeps(rest_vertices, faces, materials([upper])[0], dx, fps))
+    fit = levenberg_marquardt(lambda t: residuals(t, fixed_steps), start, [0.05] + ([0.005] if fit_alpha else []),
+                              lower, upper, max_iterations=iterations, progress=progress)
+    fit.evaluations += len(scan_thetas)
+    fit.batches += 1
+    names = ["log10_youngs_modulus"] + (["rest_shape_alpha"] if fit_alpha else [])
+    return GarmentFit(materials([fit.theta])[0], fit, names, [log_e] + alpha0,
+                      [(float(t[0]), float(c)) for t, c in zip(scan_thetas, scan_costs)], fixed_steps)

@@ -1,0 +1,87 @@
+"""Stage `simulate[motion]`: the garment's motion for a body motion, with the fitted physics."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+from pipeline.stage import Stage, StageError, StageOutput, positive, register
+from stages.motion import motion_inputs
+
+OUTPUT = "garment.npz"
+REPORT = "simulate.json"
+
+
+@dataclass(frozen=True)
+class SimulateParams:
+    dx: float = field(default=0.02, metadata={"check": positive, "help": "grid spacing [m]; production: garment extent / 100"})
+    substeps: int = field(default=100, metadata={"check": positive, "help": "substeps per frame requested (raised by the CFL bound when needed)"})
+    device: str = field(default="cpu", metadata={"help": "'cpu' or 'cuda[:N]'"})
+    max_frames: int = field(default=0, metadata={"help": "simulate only the first N frames of each motion (0 = all)"})
+    train_clip: str = "train"
+    allow_failed_frames: bool = field(default=False, metadata={"help": "publish even if a frame fails the success checks (the failures are recorded)"})
+
+
+def material_from_fit(fit_dir, **overrides):
+    from stages.garment import physics_to_material
+
+    physics = json.loads((fit_dir / "physics.json").read_text())
+    return physics_to_material(physics["physics"], body_friction=physics.get("body_friction"), **overrides)
+
+
+@register
+class Simulate(Stage):
+    name = "simulate"
+    version = 1
+    Params = SimulateParams
+    fan_out = "motion"
+    outputs = (OUTPUT, REPORT)
+    description = "MPM garment simulation for one motion with the fitted physics"
+
+    @classmethod
+    def needs(cls, params, project, motion=None):
+        return {"ingest": StageOutput("ingest"), "fit": StageOutput("fit_physics"), **motion_inputs(motion)}
+
+    def run(self, ctx):
+        import numpy as np
+
+        from solver.mpm import simulate_garment
+        from stages.ingest import load_ingested
+        from stages.motion import attachment_of, garment_rest, load_motion
+
+        p = ctx.params
+        cap = load_ingested(ctx.input("ingest"))
+        motion = load_motion(cap, ctx.motion, ctx.inputs, p.train_clip, p.max_frames)
+        material = material_from_fit(ctx.input("fit"))
+        n = len(motion.body_frames)
+        result = simulate_garment(
+            garment_rest(cap, p.train_clip), cap["garment_faces"], attachment_of(cap), cap["body_faces"],
+            motion.body_frames, motion.fps, [material], dx=p.dx, substeps=p.substeps, device=p.device,
+            initial_vertices=motion.garment_start, resolve_initial_penetration=True,
+            progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"))
+        ok = result.ok[0]
+        failures = [{"frame": motion.frame_start + i, "reason": result.reasons[0][i]}
+                    for i in range(n) if not ok[i]]
+        report = {
+            "motion": ctx.motion["name"], "frames": n, "frame_start": motion.frame_start,
+            "fps": motion.fps, "dx": p.dx, "substeps_requested": p.substeps,
+            "substeps_taken": result.substeps.tolist(), "success": bool(ok.all()),
+            "failures": failures, "max_edge_stretch": float(result.max_edge_stretch[0].max()),
+            "max_depth_m": float(result.max_depth[0].max()), "timing": result.timing,
+            "device": p.device, "material": material.__dict__ if hasattr(material, "__dict__") else str(material),
+        }
+        (ctx.out / REPORT).write_text(json.dumps(report, indent=2, default=float))
+        if failures and not p.allow_failed_frames:
+            first = failures[0]
+            raise StageError(f"motion {ctx.motion['name']!r}: {len(failures)} frame(s) failed; first at "
+                             f"frame {first['frame']}: {first['reason']} (set [simulate] "
+                             f"allow_failed_frames = true to publish anyway)")
+        with open(ctx.out / OUTPUT, "wb") as fh:
+            np.savez(fh, positions=result.positions[0].astype(np.float32),
+                     velocities=result.velocities[0].astype(np.float32),
+                     body_vertices=motion.body_frames.astype(np.float32),
+                     local_transforms=(motion.local_transforms if motion.local_transforms is not None
+                                       else np.zeros((0, 0, 4, 4))),
+                     frame_start=np.int64(motion.frame_start), fps=np.float64(motion.fps), ok=ok)
+        ms = result.timing.get("ms_per_frame") or result.timing.get("sim_ms_per_frame")
+        ctx.record(device=p.device, frames=n, success=bool(ok.all()), ms_per_frame=ms)
+
