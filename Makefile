@@ -21,7 +21,7 @@ help:
 $(BIN)/.avatarbake-setup: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -e '.[test,report,farm]'
+	$(PIP) install -q -e '.[test,report,farm,synth]'
 	@touch $@
 
 setup: $(BIN)/.avatarbake-setup

@@ -4,6 +4,7 @@ Order matters only for display; the engine orders tasks by their dependencies.
 """
 
 STAGE_MODULES: list[str] = [
+    "stages.synth",
     "stages.ingest",
     "stages.rig",
     "stages.garment",

@@ -97,7 +97,9 @@ class FitPhysics(Stage):
             "converged": fit.converged, "wall_s": fit.wall_s, "device": p.device,
             "jacobian_singular_values": fit.jacobian_singular_values.tolist(),
             "window": {"clip": p.train_clip, "frames": int(window.stop - window.start)},
-            "dx": p.dx, "substeps": p.substeps, "history": fit.history,
+            "dx": p.dx, "substeps_requested": p.substeps, "substeps_used": result.substeps,
+            "scan": [{"log10_youngs_modulus": e, "cost": c} for e, c in result.scan],
+            "history": fit.history,
         }
         if p.sensitivity:
             record["sensitivity"] = _sensitivity(simulate, tracked, fitted)

@@ -1,0 +1,88 @@
+"""The physics half of the pipeline end to end through the CLI on a tiny capture."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from tiny_capture import write_tiny_capture  # noqa: E402
+
+PROJECT = """\
+[project]
+name = "tiny"
+
+[fit_physics]
+frames = 3
+iterations = 2
+dx = 0.05
+substeps = 20
+sensitivity = false
+
+[simulate]
+dx = {dx}
+substeps = 20
+
+[eval_physics]
+samples = 2000
+
+[[motion]]
+name = "test"
+source = "capture:test"
+"""
+
+
+def cli(project, *args):
+    env = {k: v for k, v in os.environ.items() if k != "AVATARBAKE_STAGES"}
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(project), *args],
+                          capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    write_tiny_capture(root / "capture")
+    (root / "avatarbake.toml").write_text(PROJECT.format(dx=0.05))
+    cli(root, "build", "-j", "2", "bake", "eval_physics")
+    return root
+
+
+@pytest.mark.slow
+def test_outputs_are_valid_usd_and_reports(built):
+    import usd_io
+
+    out = built / "out"
+    for layer in ("rig/body.usdc", "garment/garment.usdc", "fit_physics/physics.usda", "asset/asset.usda",
+                  "bake/test/cache.usdc"):
+        assert usd_io.validation_errors(out / layer) == [], layer
+    assert usd_io.validation_errors(out / "bake/test/shot.usda", shot_range=(4.0, 7.0)) == []
+    fit = json.loads((out / "fit_physics/fit.json").read_text())
+    for key in ("wall_s", "iterations", "simulations", "device", "jacobian_singular_values", "loss_curve"):
+        assert key in fit
+    assert fit["simulations"] >= 5 + 3       # the scan batch plus one LM iteration at least
+    evaluation = json.loads((out / "eval_physics/eval_physics.json").read_text())
+    for label in ("fitted", "default", "isotropic"):
+        assert evaluation[label]["cd_x1e3"] >= 0 and 0 <= evaluation[label]["fscore"] <= 100
+    assert evaluation["frames"] == 4
+    # The bake carries the fitted physics through the asset's physics layer.
+    physics = usd_io.read_garment_physics(out / "bake/test/shot.usda")
+    fitted = json.loads((out / "fit_physics/physics.json").read_text())["physics"]
+    assert physics["youngsModulus"] == pytest.approx(fitted["youngsModulus"], rel=1e-6)
+    baked = usd_io.read_baked_garment(out / "bake/test/shot.usda")
+    import numpy as np
+    with np.load(out / "simulate/test/garment.npz") as sim:
+        assert np.abs(np.asarray(baked.points) - sim["positions"]).max() < 1e-6
+
+
+@pytest.mark.slow
+def test_changed_simulation_parameter_rebuilds_only_downstream(built):
+    cli(built, "build", "bake", "eval_physics")
+    (built / "avatarbake.toml").write_text(PROJECT.format(dx=0.06))
+    plan = cli(built, "build", "--dry-run", "bake", "eval_physics").stdout
+    runs = sorted(line.split()[1] for line in plan.splitlines() if line.startswith(("run", "pending")))
+    assert runs == ["bake[test]", "eval_physics", "simulate[test]"]
