@@ -188,6 +188,169 @@ def verbosity_options(fn):
 @click.pass_context
 def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file):
     """Build TARGETS (stage or task names; default: everything) and what they need."""
+    _run_build(ctx, list(targets), jobs, dry_run, force, wait_s, keep_going, executor, scheduler,
+               scheduler_file)
+
+
+def executor_options(fn):
+    fn = click.option("--scheduler-file", type=click.Path(path_type=Path), default=None,
+                      help="Dask scheduler file, instead of --scheduler.")(fn)
+    fn = click.option("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                      help="Dask scheduler address (with --executor dask).")(fn)
+    fn = click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+                      help="'local' processes, or 'dask' (a cluster via --scheduler, else a local one).")(fn)
+    return click.option("-j", "--jobs", default=1, show_default=True, type=click.IntRange(1, 256),
+                        help="Parallel stages (local) or local Dask workers.")(fn)
+
+
+@main.command("bake-batch")
+@verbosity_options
+@click.argument("motions", nargs=-1)
+@executor_options
+@click.pass_context
+def bake_batch(ctx, motions, jobs, executor, scheduler, scheduler_file):
+    """Bake (and render, where the project renders) MOTIONS — default: every [[motion]].
+
+    One bake + render per motion, fanned out over the executor's workers. Motions added to the
+    project file later build on their own: the ones already baked are up to date.
+    """
+    project = _load(ctx)
+    names = [m["name"] for m in project.motions]
+    unknown = [m for m in motions if m not in names]
+    if unknown:
+        raise ProjectError(f"{project.file}: no [[motion]] named {', '.join(unknown)} (motions: {', '.join(names)})")
+    chosen = list(motions) or names
+    targets = [f"bake[{m}]" for m in chosen]
+    if "render" in project.stages:
+        targets += [f"render[{m}]" for m in chosen]
+    _run_build(ctx, targets, jobs, False, (), 0.0, True, executor, scheduler, scheduler_file)
+
+
+@main.command()
+@verbosity_options
+@click.option("--param", "params", multiple=True, metavar="NAME=V1,V2,...", required=True,
+              help="A GarmentMaterial field and its values, e.g. youngs_modulus=1e5,3e5,1e6. "
+                   "Repeat for a grid over several fields.")
+@click.option("--motion", default="capture:test", show_default=True, help="Body motion source.")
+@click.option("--frames", default=4, show_default=True, type=click.IntRange(2), help="Frames of the motion.")
+@click.option("--dx", default=0.04, show_default=True, type=float, help="Grid spacing [m].")
+@click.option("--substeps", default=20, show_default=True, type=click.IntRange(1))
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--batch-size", default=4, show_default=True, type=click.IntRange(1),
+              help="Variants simulated together in one batched launch (one task).")
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+              help="JSON file to write (default: <out>/sweeps/sweep.json).")
+@executor_options
+@click.pass_context
+def sweep(ctx, params, motion, frames, dx, substeps, device, batch_size, output, jobs, executor,
+          scheduler, scheduler_file):
+    """Simulate a grid of material variants of the project's garment, spread over workers.
+
+    Each batch of --batch-size variants is one batched simulation; batches run one per worker
+    (with --executor dask, on the cluster; with a GPU device, one GPU per task).
+    """
+    values = {}
+    for item in params:
+        name, _, raw = item.partition("=")
+        try:
+            values[name.strip()] = [float(v) for v in raw.split(",") if v.strip()]
+        except ValueError:
+            raise click.BadParameter(f"{item!r}: values must be numbers", param_hint="--param") from None
+        if not values[name.strip()]:
+            raise click.BadParameter(f"{item!r}: no values", param_hint="--param")
+    import warp
+
+    warp.config.quiet = True          # Warp's module-load lines would bury the progress bar
+    from solver.mpm import GarmentMaterial
+
+    known = set(GarmentMaterial.__dataclass_fields__)
+    for name in values:
+        if name not in known:
+            raise click.BadParameter(f"unknown material field {name!r} (fields: {', '.join(sorted(known))})",
+                                     param_hint="--param")
+    _run_build(ctx, ["ingest"], 1, False, (), 0.0, False, "local", None, None)
+    from stages import sweep as sweeps
+
+    project = _load(ctx)
+    scene = sweeps.scene_from_ingest(project.out / "ingest", motion, frames)
+    variants = sweeps.grid(**values)
+    client = None
+    dask_executor = None
+    if executor == "dask":
+        from pipeline.executors import DaskExecutor
+
+        try:
+            dask_executor = DaskExecutor(scheduler, str(scheduler_file) if scheduler_file else None, jobs)
+        except (ConnectionError, RuntimeError) as exc:
+            raise ProjectError(str(exc)) from None
+        client = dask_executor.client
+    label = f"sweep: {len(variants)} variants"
+    try:
+        with click.progressbar(length=-(-len(variants) // batch_size), label=label, file=sys.stderr) as bar:
+            record = sweeps.run_sweep(scene, variants, dx, substeps, device, batch_size, client,
+                                      progress=lambda done, total: bar.update(1))
+    finally:
+        if dask_executor is not None:
+            dask_executor.shutdown()
+    record.update(motion=motion, frames=frames, dx=dx, substeps=substeps)
+    output = output or project.out / "sweeps" / "sweep.json"
+    output.parent.mkdir(parents=True, exist_ok=True)
+    sweeps.write_json(output, record)
+    click.echo(f"{len(variants)} variants in {record['batches']} batch(es), {record['wall_s']:.1f}s; wrote {output}")
+
+
+@main.command()
+@verbosity_options
+@click.option("--json", "as_json", is_flag=True, help='Print {"cases": [...], "success_rate": ...} on stdout.')
+@click.option("--case", "cases", multiple=True, help="Run only this case (repeatable).")
+@click.option("--scale", type=click.Choice(["ci", "full"]), default="ci", show_default=True,
+              help="'ci': small scenes and short runs; 'full': bigger garments, 1000-frame runs.")
+@click.option("--device", default="cpu", show_default=True)
+@click.pass_context
+def stress(ctx, as_json, cases, scale, device):
+    """Run the hard-case stability suite (no project needed) and print each case's outcome.
+
+    Exit code 1 when any case fails; every failure names its frame and reason.
+    """
+    import warp
+
+    warp.config.quiet = True
+    from stages.stress import run_stress_suite
+
+    with click.progressbar(length=1000, label="stress suite", file=sys.stderr) as bar:
+        last = [0]
+
+        def progress(done, total, label=""):
+            step = int(1000 * done / max(total, 1))
+            bar.update(step - last[0])
+            last[0] = step
+
+        record = run_stress_suite(cases=list(cases) or None, device=device, scale=scale, progress=progress)
+    if as_json:
+        click.echo(json.dumps(record, indent=2, default=float))
+    else:
+        for case in record["cases"]:
+            outcome = "ok" if case["ok"] else f"FAILED at frame {case['failed_frame']}: {case['reason']}"
+            click.echo(f"{case['name']:28s} {case['frames']:5d} frames  {outcome}")
+        click.echo(f"success rate {100 * record['success_rate']:.1f} %")
+    if record["success_rate"] < 1.0:
+        ctx.exit(EXIT_STAGE_FAILED)
+
+
+@main.command()
+@verbosity_options
+@click.option("-j", "--jobs", default=1, show_default=True, type=click.IntRange(1, 256))
+@click.pass_context
+def report(ctx, jobs):
+    """Build everything the report needs, then the report; print where it is."""
+    project = _load(ctx)
+    if "report" not in project.stages:
+        raise ProjectError(f"{project.file}: this project has no report stage")
+    _run_build(ctx, ["report"], jobs, False, (), 0.0, False, "local", None, None)
+    click.echo(f"report: {project.out / 'report' / 'index.html'}")
+
+
+def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file):
     from pipeline.config import ConfigError
     from pipeline.engine import Engine
     from pipeline.executors import LocalExecutor
