@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import bspline_weight, node_index, stencil_base
+from .kernels import bspline_weights, node_index, stencil_base
 
 
 # --------------------------------------------------------------------------- host helpers
@@ -44,7 +44,7 @@ def _bary_lattice(n: int) -> np.ndarray:
 MAX_LEVEL = 1024  # lattice subdivisions per face edge (a 10 m face at dx = 2 cm)
 
 
-def face_samples(body_x: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, dx: float, spacing: float = 0.5, lo=None, hi=None):
+def face_samples(body_x: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, dx: float, spacing: float = 0.5, lo=None, hi=None, levels=None):
     """(face id, barycentric) samples with spacing <= spacing*dx along every edge.
 
     Every face gets at least its corners and edge midpoints' lattice (n >= 1). Samples outside
@@ -56,7 +56,10 @@ def face_samples(body_x: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, dx
     tri = body_x[faces[face_ids]]
     edges = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
     longest = np.linalg.norm(edges, axis=2).max(axis=1)
-    levels = np.clip(np.ceil(longest / (spacing * dx)).astype(np.int64), 1, MAX_LEVEL)
+    if levels is None:
+        levels = np.clip(np.ceil(longest / (spacing * dx)).astype(np.int64), 1, MAX_LEVEL)
+    else:
+        levels = np.asarray(levels, dtype=np.int64)[face_ids]
     ids_out, bary_out = [], []
     for n in np.unique(levels):
         sel = np.nonzero(levels == n)[0]
@@ -72,6 +75,158 @@ def face_samples(body_x: np.ndarray, faces: np.ndarray, face_ids: np.ndarray, dx
             ids_out.append(face_ids[ids])
             bary_out.append(bary)
     return np.concatenate(ids_out).astype(np.int32), np.concatenate(bary_out).astype(np.float32)
+
+
+def near_points_mask(points: np.ndarray, anchors: np.ndarray, radius: float) -> np.ndarray:
+    """Boolean mask of `points` within L-inf distance `radius` of some anchor (and a few up to 2x).
+
+    Marks the cubes (edge `radius`) holding anchors in a small occupancy array, dilates it by one
+    cube and looks the points' cubes up: O(points + anchors), no tree. Used to splat only body
+    samples that can reach a grid node holding garment mass during the frame.
+    """
+    if points.shape[0] == 0 or anchors.shape[0] == 0:
+        return np.zeros(points.shape[0], dtype=bool)
+    r = max(float(radius), 1e-9)
+    ca = np.floor(anchors / r).astype(np.int64)
+    lo = ca.min(axis=0) - 1
+    span = ca.max(axis=0) - lo + 2
+    if int(np.prod(span)) > 50_000_000:  # anchors spread over a huge box: sparse fallback
+        offs = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3)
+        cells = np.unique(((ca - lo)[:, None, :] + offs[None]).reshape(-1, 3), axis=0)
+        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+        cp = np.floor(points / r).astype(np.int64) - lo
+        inside = np.all((cp >= 0) & (cp < span), axis=1)
+        pk = (cp[:, 0] * span[1] + cp[:, 1]) * span[2] + cp[:, 2]
+        return inside & np.isin(pk, keys)
+    occ = np.zeros(tuple(int(x) for x in span), dtype=bool)
+    c = ca - lo
+    occ[c[:, 0], c[:, 1], c[:, 2]] = True
+    dil = np.zeros_like(occ)
+    n0, n1, n2 = occ.shape
+    for a in (-1, 0, 1):
+        for b in (-1, 0, 1):
+            for d in (-1, 0, 1):
+                dil[max(a, 0):n0 + min(a, 0), max(b, 0):n1 + min(b, 0), max(d, 0):n2 + min(d, 0)] |= \
+                    occ[max(-a, 0):n0 + min(-a, 0), max(-b, 0):n1 + min(-b, 0), max(-d, 0):n2 + min(-d, 0)]
+    cp = np.floor(points / r).astype(np.int64) - lo
+    inside = np.all((cp >= 0) & (cp < span), axis=1)
+    out = np.zeros(points.shape[0], dtype=bool)
+    q = cp[inside]
+    out[inside] = dil[q[:, 0], q[:, 1], q[:, 2]]
+    return out
+
+
+def merge_samples(body_faces: np.ndarray, sample_face: np.ndarray, sample_bary: np.ndarray):
+    """Merge samples that are the same surface point seen from several faces.
+
+    Adjacent faces' lattices share their corners (a body vertex: ~6 faces) and, at equal level,
+    their edge points, so most samples of a fine body mesh are duplicates. A duplicate splats the
+    same weight and velocity at the same place; only its face normal differs. A merged sample
+    therefore keeps one (face, barycentric) for its position and velocity and the list of its
+    faces: weight = number of faces (with a non-degenerate normal), normal = sum of their unit
+    normals, i.e. exactly the unmerged sums. Keys: a corner is its vertex id, an edge point its
+    (vertex pair, quantised barycentric of the lower id), an interior point is never shared.
+    Returns (face, bary, group_start (G+1,), group_faces).
+    """
+    s = sample_face.size
+    if s == 0:
+        z = np.zeros(0, np.int32)
+        return z, np.zeros((0, 3), np.float32), np.zeros(1, np.int32), z
+    vid = body_faces[sample_face].astype(np.int64)  # (S, 3)
+    q = np.round(sample_bary.astype(np.float64) * (1 << 20)).astype(np.int64)
+    nz = q > 0
+    cnt = nz.sum(axis=1)
+    n_v = int(body_faces.max()) + 1
+    key = np.empty(s, np.int64)
+    # corners: the vertex with the nonzero weight
+    c = cnt == 1
+    key[c] = np.take_along_axis(vid[c], np.argmax(nz[c], axis=1)[:, None], 1)[:, 0]
+    # edge points: the two vertices with nonzero weight, ordered, and the lower id's weight
+    e = cnt == 2
+    if e.any():
+        ve = np.where(nz[e], vid[e], np.iinfo(np.int64).max)
+        qe = np.where(nz[e], q[e], 0)
+        o = np.argsort(ve, axis=1)[:, :2]
+        va = np.take_along_axis(ve, o[:, :1], 1)[:, 0]
+        vb = np.take_along_axis(ve, o[:, 1:2], 1)[:, 0]
+        qa = np.take_along_axis(qe, o[:, :1], 1)[:, 0]
+        key[e] = n_v + ((va * n_v + vb) << 21) + qa
+    # interior points (and degenerate ones): unique
+    rest = ~(c | e)
+    key[rest] = -1 - np.nonzero(rest)[0]
+    uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    by_group = np.argsort(inverse, kind="stable")
+    counts = np.bincount(inverse, minlength=first.size)
+    gfaces = sample_face[by_group]
+    start = np.zeros(first.size + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    # order the merged samples by their first occurrence (face order, as laid): memory locality
+    order = np.argsort(first, kind="stable")
+    c = counts[order]
+    new_start = np.zeros(first.size + 1, np.int64)
+    np.cumsum(c, out=new_start[1:])
+    seg = np.repeat(start[:-1][order], c) + (np.arange(int(new_start[-1])) - np.repeat(new_start[:-1], c))
+    return (sample_face[first[order]].astype(np.int32), sample_bary[first[order]].astype(np.float32),
+            new_start.astype(np.int32), gfaces[seg].astype(np.int32))
+
+
+def face_levels(body_frames: np.ndarray, faces: np.ndarray, dx: float, spacing: float = 0.5) -> np.ndarray:
+    """Lattice subdivisions per face so that spacing <= spacing*dx on every frame of the run."""
+    longest = np.zeros(faces.shape[0])
+    for x in body_frames:
+        tri = x[faces]
+        e = np.stack([tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]], axis=1)
+        np.maximum(longest, np.linalg.norm(e, axis=2).max(axis=1), out=longest)
+    return np.clip(np.ceil(longest / (spacing * dx)).astype(np.int64), 1, MAX_LEVEL)
+
+
+MAX_CACHED_SAMPLES = 4_000_000  # above this (huge faces at a fine dx) samples are laid per frame
+
+
+class BodySamples:
+    """Every collider sample of the body for a whole run, laid and merged once.
+
+    Merging depends only on the topology (vertex ids + barycentrics), and the lattice level of a
+    face is taken over all frames, so the set is fixed for the run; per frame only the samples
+    near the garment are selected (an index list on the device, `active`). On CUDA the splat is
+    launched over the whole set with the count on the device, so the captured graph stays valid
+    from frame to frame.
+    """
+
+    def __init__(self, body_faces: np.ndarray, body_frames: np.ndarray, dx: float, device, spacing: float = 0.5):
+        levels = face_levels(body_frames, body_faces, dx, spacing)
+        self.total_laid = int(((levels + 1) * (levels + 2) // 2).sum())
+        ids, bary = face_samples(body_frames[0], body_faces, np.arange(body_faces.shape[0], dtype=np.int32), dx, spacing, levels=levels)
+        face, bary, start, gfaces = merge_samples(body_faces, ids, bary)
+        self.size = int(face.size)
+        self.vid = body_faces[face].astype(np.int64)
+        self.bary = bary.astype(np.float64)
+        self.sample_face = wp.array(face, dtype=int, device=device)
+        self.sample_bary = wp.array(bary, dtype=wp.vec3, device=device)
+        self.group_start = wp.array(start, dtype=int, device=device)
+        self.group_faces = wp.array(gfaces, dtype=int, device=device)
+        self.active = wp.zeros(max(self.size, 1), dtype=int, device=device)
+        self.n_active = wp.zeros(1, dtype=int, device=device)
+        self._active_host = np.zeros(max(self.size, 1), dtype=np.int32)
+
+    @staticmethod
+    def fits(body_faces: np.ndarray, body_frames: np.ndarray, dx: float, spacing: float = 0.5) -> bool:
+        if body_faces.shape[0] == 0:
+            return False
+        levels = face_levels(body_frames[:1], body_faces, dx, spacing)
+        return int(((levels + 1) * (levels + 2) // 2).sum()) <= MAX_CACHED_SAMPLES
+
+    def positions(self, body_x: np.ndarray) -> np.ndarray:
+        return np.einsum("gi,gij->gj", self.bary, body_x[self.vid])
+
+    def select(self, keep: np.ndarray) -> int:
+        """Make the samples where keep is true the active ones; returns their count."""
+        idx = np.nonzero(keep)[0].astype(np.int32)
+        self._active_host[: idx.size] = idx
+        self.active.assign(self._active_host)
+        self.n_active.assign(np.array([idx.size], dtype=np.int32))
+        return int(idx.size)
 
 
 # --------------------------------------------------------------------------- kernels
@@ -95,11 +250,17 @@ def splat_body_samples(
     dims: wp.vec3i,
     dx: float,
     n_samples: int,
+    grid_mass: wp.array(dtype=float),
     weight_sum: wp.array(dtype=float),
     velocity_sum: wp.array(dtype=wp.vec3),
     normal_sum: wp.array(dtype=wp.vec3),
 ):
-    """Accumulate sum w, sum w v, sum w n of body sample points on instance b's grid."""
+    """Accumulate sum w, sum w v, sum w n of body sample points on instance b's grid.
+
+    Only nodes that hold garment mass (P2G ran first) are written: a massless node's velocity is
+    read by no particle that has mass (every node in a massive particle's stencil has mass), so
+    skipping it changes nothing for the garment and saves most of the writes of a thin shell.
+    """
     tid = wp.tid()
     b = tid // n_samples
     s = tid - b * n_samples
@@ -118,14 +279,94 @@ def splat_body_samples(
     local = (p - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0 and grid_mass[n] > 0.0:
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
+                    wp.atomic_add(weight_sum, n, w)
+                    wp.atomic_add(velocity_sum, n, w * vel)
+                    wp.atomic_add(normal_sum, n, w * nrm)
+
+
+@wp.func
+def unit_face_normal(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dtype=wp.vec3), face: int) -> wp.vec4:
+    """(unit normal, 1) of a body face, or 0 for a zero-area face (no direction to push along)."""
+    f = body_faces[face]
+    a = body_x[f[0]]
+    nrm = wp.cross(body_x[f[1]] - a, body_x[f[2]] - a)
+    ln = wp.length(nrm)
+    if ln < 1.0e-20:
+        return wp.vec4(0.0)
+    nrm = nrm / ln
+    return wp.vec4(nrm[0], nrm[1], nrm[2], 1.0)
+
+
+@wp.kernel
+def splat_merged_samples(
+    sample_face: wp.array(dtype=int),
+    sample_bary: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=int),
+    group_faces: wp.array(dtype=int),
+    active: wp.array(dtype=int),
+    n_active: wp.array(dtype=int),
+    body_faces: wp.array(dtype=wp.vec3i),
+    body_x: wp.array(dtype=wp.vec3),
+    body_v: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    n_samples: int,
+    grid_mass: wp.array(dtype=float),
+    weight_sum: wp.array(dtype=float),
+    velocity_sum: wp.array(dtype=wp.vec3),
+    normal_sum: wp.array(dtype=wp.vec3),
+):
+    """splat_body_samples for merged samples (merge_samples): weight k, normal sum of k faces;
+    thread a of instance b splats sample active[a] (a < n_active[0]); n_samples = launch width."""
+    tid = wp.tid()
+    b = tid // n_samples
+    a = tid - b * n_samples
+    if a >= n_active[0]:
+        return  # launched over the whole set (CUDA: graph-stable); only the first n_active count
+    s = active[a]
+    f = body_faces[sample_face[s]]
+    bc = sample_bary[s]
+    p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
+    local = (p - origin[b]) / dx
+    base = stencil_base(local)
+    # nothing to do unless some stencil node holds garment mass (most samples of a thin shell's
+    # box): test that before the face normals, the costly part
+    touched = int(0)
     for i in range(3):
         for j in range(3):
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
-                    wp.atomic_add(weight_sum, n, w)
-                    wp.atomic_add(velocity_sum, n, w * vel)
+                    if grid_mass[n] > 0.0:
+                        touched = 1
+    if touched == 0:
+        return
+    acc = wp.vec4(0.0)
+    for g in range(group_start[s], group_start[s + 1]):
+        acc += unit_face_normal(body_faces, body_x, group_faces[g])
+    mult = acc[3]
+    if mult <= 0.0:
+        return
+    nrm = wp.vec3(acc[0], acc[1], acc[2])
+    vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0 and grid_mass[n] > 0.0:
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
+                    wp.atomic_add(weight_sum, n, w * mult)
+                    wp.atomic_add(velocity_sum, n, (w * mult) * vel)
                     wp.atomic_add(normal_sum, n, w * nrm)
 
 
@@ -189,12 +430,13 @@ def splat_attachment(
     local = (x[b * n_verts + att_vertex[a]] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     for i in range(3):
         for j in range(3):
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
                     wp.atomic_add(att_weight, n, w)
                     wp.atomic_add(att_velocity, n, w * vel)
 

@@ -2,7 +2,7 @@
 
 import warp as wp
 
-from .kernels import bspline_weight, node_index, stencil_base
+from .kernels import bspline_weights, node_index, stencil_base
 
 
 @wp.func
@@ -51,13 +51,14 @@ def p2g_element_momentum(
     local = (elem_x[e] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     m = elem_mass[e]
     for i in range(3):
         for j in range(3):
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
                     wp.atomic_add(grid_mass, n, w * m)
                     dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
                     wp.atomic_add(grid_momentum, n, (w * m) * (elem_v[e] + c * dpos))

@@ -1,4 +1,11 @@
-"""Per-substep grid clearing in one launch (the step is launch-bound at small garments on GPU)."""
+"""Grid node passes: clearing, and the fused per-node update (velocity, collider, attachment).
+
+The node passes are the part of a substep whose cost follows the grid box, not the garment, so
+they are fused into one launch per substep: `update_nodes` computes v = p/m + dt g, projects it
+against the body collider, applies the attachment override, and zeroes the node's accumulators
+for the next substep's P2G and splats (so no separate clearing pass runs; the solver only clears
+explicitly after an allocation or an interrupted step). Empty nodes exit after three reads.
+"""
 
 import warp as wp
 
@@ -14,6 +21,66 @@ def clear_grid(
     att_velocity: wp.array(dtype=wp.vec3),
 ):
     n = wp.tid()
+    grid_mass[n] = 0.0
+    grid_momentum[n] = wp.vec3(0.0)
+    col_weight[n] = 0.0
+    col_velocity[n] = wp.vec3(0.0)
+    col_normal[n] = wp.vec3(0.0)
+    att_weight[n] = 0.0
+    att_velocity[n] = wp.vec3(0.0)
+
+
+@wp.kernel
+def update_nodes(
+    grid_mass: wp.array(dtype=float),
+    grid_momentum: wp.array(dtype=wp.vec3),
+    col_weight: wp.array(dtype=float),
+    col_velocity: wp.array(dtype=wp.vec3),
+    col_normal: wp.array(dtype=wp.vec3),
+    att_weight: wp.array(dtype=float),
+    att_velocity: wp.array(dtype=wp.vec3),
+    body_friction: wp.array(dtype=float),
+    nodes_per_instance: int,
+    gravity: wp.vec3,
+    dt: float,
+    damping: float,
+    grid_v: wp.array(dtype=wp.vec3),
+):
+    """grid_velocity + project_collider + apply_attachment of the unfused step, then clear."""
+    n = wp.tid()
+    m = grid_mass[n]
+    ws = col_weight[n]
+    wa = att_weight[n]
+    if m <= 0.0 and ws <= 0.0 and wa <= 0.0:
+        # no mass, no collider or attachment sample: v = 0; only element stress of a massless
+        # stencil node (element_momentum=False) can have left momentum here
+        grid_v[n] = wp.vec3(0.0)
+        grid_momentum[n] = wp.vec3(0.0)
+        return
+    v = wp.vec3(0.0)
+    if m > 1.0e-15:
+        v = (grid_momentum[n] / m + dt * gravity) * wp.exp(-damping * dt)
+    if ws > 0.0:
+        ns = col_normal[n]
+        ln = wp.length(ns)
+        if ln >= 1.0e-6 * ws:  # else the normals cancel (thin body part seen from both sides)
+            nrm = ns / ln
+            vc = col_velocity[n] / ws
+            v_rel = v - vc
+            vn = wp.dot(v_rel, nrm)
+            if vn < 0.0:
+                vt = v_rel - vn * nrm
+                lt = wp.length(vt)
+                mu = body_friction[n // nodes_per_instance]
+                if lt > -mu * vn:
+                    vt = vt * (1.0 + mu * vn / lt)
+                else:
+                    vt = wp.vec3(0.0)
+                v_rel = vt
+            v = vc + v_rel
+    if wa > 0.0:
+        v = att_velocity[n] / wa
+    grid_v[n] = v
     grid_mass[n] = 0.0
     grid_momentum[n] = wp.vec3(0.0)
     col_weight[n] = 0.0

@@ -20,6 +20,19 @@ def bspline_weight(fx: float, i: int) -> float:
 
 
 @wp.func
+def bspline_weights(fx: wp.vec3) -> wp.mat33:
+    """All 9 one-axis weights at once: row = axis, column = stencil node (same values as
+    bspline_weight; computed once per particle instead of three times per node)."""
+    w = wp.mat33()
+    for a in range(3):
+        f = fx[a]
+        w[a, 0] = 0.5 * (1.5 - f) * (1.5 - f)
+        w[a, 1] = 0.75 - (f - 1.0) * (f - 1.0)
+        w[a, 2] = 0.5 * (f - 0.5) * (f - 0.5)
+    return w
+
+
+@wp.func
 def stencil_base(local: wp.vec3) -> wp.vec3i:
     return wp.vec3i(int(wp.floor(local[0] - 0.5)), int(wp.floor(local[1] - 0.5)), int(wp.floor(local[2] - 0.5)))
 
@@ -248,6 +261,7 @@ def p2g_vertices(
     local = (x[p] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     m = mass[p]
     impulse = dt * force[p]
     for i in range(3):
@@ -255,7 +269,7 @@ def p2g_vertices(
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
                     dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
                     wp.atomic_add(grid_mass, n, w * m)
                     wp.atomic_add(grid_momentum, n, w * (m * (v[p] + affine[p] * dpos) + impulse))
@@ -279,13 +293,14 @@ def p2g_element_stress(
     local = (elem_x[e] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
     for i in range(3):
         for j in range(3):
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
                     dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
                     wp.atomic_add(grid_momentum, n, (w * wp.dot(d3[e], dpos)) * s)
 
@@ -329,6 +344,7 @@ def g2p_vertices(
     local = (x[p] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
@@ -337,7 +353,7 @@ def g2p_vertices(
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
                     dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
                     gv = grid_v[n]
                     v += w * gv
@@ -396,13 +412,14 @@ def update_elements(
     local = (elem_x[e] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     grad_v = wp.mat33(0.0)
     for i in range(3):
         for j in range(3):
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = bspline_weight(fx[0], i) * bspline_weight(fx[1], j) * bspline_weight(fx[2], k)
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
                     dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
                     grad_v += (w * APIC_SCALE / (dx * dx)) * wp.outer(grid_v[n], dpos)
     d = d3[e] + dt * (grad_v * d3[e])

@@ -97,6 +97,16 @@ class GarmentMaterial:
         return math.sqrt(modulus / (3.0 * self.density))
 
 
+    def membrane_wave_speed(self) -> float:
+        """In-plane (fixed-corotated) wave speed [m/s]: sqrt((lambda + 2 mu) / (3 rho))."""
+        mu, lam = self.lame
+        return math.sqrt((lam + 2.0 * mu) / (3.0 * self.density))
+
+    def normal_wave_speed(self) -> float:
+        """Wave speed of the normal column (shear gamma, compression kappa) [m/s]."""
+        return math.sqrt(max(self.shear_stiffness, self.normal_stiffness) / (3.0 * self.density))
+
+
 def as_material_list(materials) -> list[GarmentMaterial]:
     if isinstance(materials, GarmentMaterial):
         return [materials]

@@ -57,6 +57,12 @@ class Model:
     def wave_speed(self) -> float:
         return max(m.wave_speed() for m in self.materials)
 
+    def membrane_wave_speed(self) -> float:
+        return max(m.membrane_wave_speed() for m in self.materials)
+
+    def normal_wave_speed(self) -> float:
+        return max(m.normal_wave_speed() for m in self.materials)
+
 
 @dataclasses.dataclass
 class State:
@@ -79,6 +85,14 @@ class Control:
     sample_face: wp.array  # (S,) collider sample points: face id
     sample_bary: wp.array  # (S,) and barycentrics
     n_samples: int = 0
+    # merged samples (collider.merge_samples): sample s stands for the faces
+    # group_faces[group_start[s]:group_start[s+1]]; None = one face per sample
+    group_start: wp.array | None = None
+    group_faces: wp.array | None = None
+    # merged samples are read through active[:n_active[0]] (collider.BodySamples)
+    active: wp.array | None = None
+    n_active: wp.array | None = None
+    sample_capacity: int = 0  # launch width of the merged splat on CUDA (the whole set)
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:

@@ -151,6 +151,13 @@ def simulate_garment(
         sample_face=wp.zeros(0, dtype=int, device=device),
         sample_bary=wp.zeros(0, dtype=wp.vec3, device=device),
     )
+    # the run's collider samples, laid and merged once (per frame: only the selection near the garment)
+    samples = None
+    if cfg.merge_samples and col.BodySamples.fits(model.body_faces_np, frames, dx):
+        samples = col.BodySamples(model.body_faces_np, frames, dx, device)
+        control.sample_face, control.sample_bary = samples.sample_face, samples.sample_bary
+        control.group_start, control.group_faces = samples.group_start, samples.group_faces
+        control.active, control.n_active, control.sample_capacity = samples.active, samples.n_active, samples.size
     probe = BodyDepthProbe(model.body_faces_np, frames.shape[1], device) if check_depth else BodyDepthProbe(np.zeros((0, 3), np.int32), 0, device)
     attached = np.zeros(model.n_verts, dtype=bool)
     attached[model.att_vertex_np] = True
@@ -165,7 +172,12 @@ def simulate_garment(
     depth = np.zeros((b, n_frames))
     n_sub = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
     frame_s = np.zeros(max(n_frames - 1, 0))
+    frame_cpu_s = np.zeros(max(n_frames - 1, 0))
+    substep_s = np.zeros(max(n_frames - 1, 0))
+    substep_cpu_s = np.zeros(max(n_frames - 1, 0))
     faces_used = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
+    n_samples_raw = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
+    n_samples_used = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
     frame_dt = 1.0 / fps
     g = float(np.linalg.norm(model.gravity))
 
@@ -193,6 +205,7 @@ def simulate_garment(
     record(0, x_np, v_np, frames[0])
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         bx0, bx1 = frames[n], frames[n + 1]
         bv = (bx1 - bx0) * fps
         v_garment = col.max_speed(v_np) + g * frame_dt
@@ -207,30 +220,69 @@ def simulate_garment(
         faces_used[n] = fids.size
         # samples are laid at the frame's start: keep those the body can carry into the box
         travel = col.max_speed(bv) * frame_dt if bv.size else 0.0
-        sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, lo=box_lo - travel, hi=box_hi + travel)
-        control.sample_face = wp.array(sf, dtype=int, device=device)
-        control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
-        control.n_samples = int(sf.size)
-        control.body_x.assign(bx0.astype(np.float32))
-        control.body_v.assign(bv.astype(np.float32))
         used = np.unique(model.body_faces_np[fids]) if fids.size else np.zeros(0, np.int64)
         v_body = col.max_speed(bv[used]) if used.size else 0.0
+        # A sample splats to nodes within 1.5 dx of it; a garment particle (vertex or element
+        # centroid) reads nodes within 1.5 dx. Over the frame the body moves <= travel, the
+        # garment <= max(its speed, the body's) * frame_dt; +1 dx slack. Farther samples cannot
+        # touch a node that carries garment mass during this frame.
+        radius = 4.0 * dx + travel + max(v_garment, v_body) * frame_dt
+        anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
+        if samples is not None:
+            # the run's merged sample set (laid once): select this frame's active samples
+            pts = samples.positions(bx0)
+            keep = np.all((pts >= box_lo - travel) & (pts <= box_hi + travel), axis=1)
+            n_samples_raw[n] = int(keep.sum())
+            if cfg.cull_samples:
+                keep &= col.near_points_mask(pts, anchors, radius)
+            control.n_samples = samples.select(keep)
+        else:
+            sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, lo=box_lo - travel, hi=box_hi + travel)
+            n_samples_raw[n] = sf.size
+            if cfg.cull_samples and sf.size:
+                pts = np.einsum("si,sij->sj", sb, bx0[model.body_faces_np[sf]])
+                keep = col.near_points_mask(pts, anchors, radius)
+                sf, sb = sf[keep], sb[keep]
+            if cfg.merge_samples:
+                sf, sb, gstart, gfaces = col.merge_samples(model.body_faces_np, sf, sb)
+                control.group_start = wp.array(gstart, dtype=int, device=device)
+                control.group_faces = wp.array(gfaces, dtype=int, device=device)
+                control.active = wp.array(np.arange(sf.size, dtype=np.int32), dtype=int, device=device)
+                control.n_active = wp.array(np.array([sf.size], dtype=np.int32), dtype=int, device=device)
+            control.sample_face = wp.array(sf, dtype=int, device=device)
+            control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
+            control.n_samples = int(sf.size)
+        n_samples_used[n] = control.n_samples
+        control.body_x.assign(bx0.astype(np.float32))
+        control.body_v.assign(bv.astype(np.float32))
         dt_max = solver.max_dt(max(v_garment, v_body))
         steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
         n_sub[n] = steps
         dt = frame_dt / steps
-        for i in range(steps):
+        # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
+        # only host reads inside a frame are the grid-size checks every check_every substeps.
+        chunk = solver.chunk_substeps()
+        ts = time.perf_counter()
+        tsc = time.thread_time()
+        i = 0
+        while i < steps:
             if i and i % cfg.check_every == 0:
                 # host check of the grid size: the garment may spread, not only translate
                 v_now = spread_speed(s0.v.numpy().reshape(b, n_v, 3), near_body) + g * cfg.check_every * dt
                 solver.fit_grid(s0, expected_growth=v_now * cfg.check_every * dt)
-            solver.step(s0, s1, control, dt)
-            solver.advance_control(control, dt)
-            s0, s1 = s1, s0
+            k = min(chunk, steps - i, cfg.check_every - i % cfg.check_every)
+            solver.run_substeps(s0, s1, control, dt, k)
+            if k % 2:
+                s0, s1 = s1, s0
+            i += k
+        wp.synchronize_device(device)
+        substep_s[n] = time.perf_counter() - ts  # the substep loop alone (device-synchronised)
+        substep_cpu_s[n] = time.thread_time() - tsc
         faults = solver.read_faults()
         x_np = s0.x.numpy().reshape(b, n_v, 3)
         v_np = s0.v.numpy().reshape(b, n_v, 3)
         frame_s[n] = time.perf_counter() - t0
+        frame_cpu_s[n] = time.thread_time() - c0  # CPU time of this thread (Warp's CPU kernels run on it)
         record(n + 1, x_np, v_np, bx1)
         for i in range(b):
             f = int(faults[i])
@@ -248,6 +300,9 @@ def simulate_garment(
     timing = {
         "total_s": time.perf_counter() - t_start,
         "frame_s": frame_s.tolist(),
+        "frame_cpu_s": frame_cpu_s.tolist(),
+        "substep_loop_s": substep_s.tolist(),
+        "substep_loop_cpu_s": substep_cpu_s.tolist(),
         "grid_dims": list(solver.dims),
         "grid_nodes_per_instance": solver.n_nodes,
         "grid_bytes": solver.grid_bytes(),
@@ -255,10 +310,15 @@ def simulate_garment(
         "grid_reallocations": solver.grid_reallocations,
         "body_faces_total": int(model.n_body_faces),
         "body_faces_used": faces_used.tolist(),
+        "collider_samples_laid": n_samples_raw.tolist(),
+        "collider_samples_splatted": n_samples_used.tolist(),
         "elastic_dt": solver.elastic_dt(),
         "instances": b,
         "pushed_out_vertices": pushed,
         "device": str(device),
+        "graph_captures": solver.graph_captures,
+        "graph_launches": solver.graph_launches,
+        "collider_samples_laid_total": int(n_samples_raw.sum()),
     }
     d3 = s0.d3.numpy().reshape(b, model.n_tris, 3)
     return SimResult(pos, vel, ok, reasons, warns, stretch, depth, n_sub, timing, d3)

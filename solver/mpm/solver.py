@@ -19,19 +19,31 @@ FAULT_NONFINITE = 1
 FAULT_CFL = 2
 FAULT_OUTSIDE_GRID = 4
 
+# an axis that no longer fits grows to max(need, GROWTH_FACTOR x its size): fewer reallocations
+GROWTH_FACTOR = 1.1
 GRID_BYTES_PER_NODE = 4 + 12 + 12 + 4 + 12 + 12 + 4 + 12  # mass, momentum, v, collider (3), attachment (2)
 
 
 @dataclasses.dataclass
 class SolverConfig:
     cfl: float = 0.4  # max fraction of a cell any particle or body sample travels in one substep
-    elastic_cfl: float = 0.5  # fraction of the elastic wave crossing time of min(dx, edge length)
-    margin_cells: int = 6  # empty cells around the garment's box on each side
-    recenter_every: int = 10  # substeps between grid re-centrings (on the device, no sync)
+    elastic_cfl: float = 0.5  # fraction of the elastic wave crossing time (see MPMSolver.elastic_dt)
+    elastic_length: str = "min"  # "min": min(dx, edge) / c_max (default); "split": membrane over the edge, normal over dx (measured unstable, docs)
+    # Empty cells around the garment's box on each side (beyond the 2-cell B-spline stencil) and
+    # substeps between grid re-centrings (device only, no sync). Between two re-centrings a
+    # particle moves <= recenter_every cells (G2P clamps speed to dx/dt), so margin_cells >=
+    # recenter_every keeps every stencil inside the grid. None = per device: CPU 3 and 2 (node
+    # passes cost per node: keep the box tight, re-centring is cheap); CUDA 6 and 10 (node passes
+    # are bandwidth-cheap, the bounds reduction's atomics are not).
+    margin_cells: int | None = None
+    recenter_every: int | None = None
     check_every: int = 50  # substeps between host checks that the grid is still large enough
     damping: float = 0.0  # grid velocity decay rate [1/s]; 0 = none (the reference has none)
     dense_box: tuple | None = None  # (lo, hi): fixed-cube grid (the reference layout) instead
     element_momentum: bool = True  # element particles carry their quarter mass too (Jiang 2017); see docs
+    cull_samples: bool = True  # splat only body samples that can reach garment-occupied nodes this frame
+    merge_samples: bool = True  # one splat per distinct surface point (shared corners/edges merged)
+    cuda_graphs: bool = True  # on CUDA, capture a chunk of substeps once and replay it (run_substeps)
 
 
 class MPMSolver:
@@ -44,6 +56,9 @@ class MPMSolver:
         self.dx = float(dx)
         self.config = config or SolverConfig()
         self.device = model.device
+        cuda = wp.get_device(self.device).is_cuda
+        self.margin_cells = int(self.config.margin_cells if self.config.margin_cells is not None else (6 if cuda else 3))
+        self.recenter_every = int(self.config.recenter_every if self.config.recenter_every is not None else (10 if cuda else 2))
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
         self.bounds_lo = wp.zeros((b, 3), dtype=float, device=self.device)
@@ -55,6 +70,11 @@ class MPMSolver:
         self.n_nodes = 0
         self.grid_reallocations = 0
         self.substeps_since_recenter = 0
+        self._accumulators_clean = True
+        self._graph = None  # (key, wp.Graph) of the last captured substep chunk (CUDA only)
+        self.graph_captures = 0
+        self.graph_launches = 0
+        self._cuda = cuda
         if self.config.dense_box is not None:
             lo, hi = (np.asarray(a, dtype=np.float64) for a in self.config.dense_box)
             dims = tuple(int(d) for d in np.ceil((hi - lo) / self.dx).astype(int) + 1)
@@ -78,6 +98,7 @@ class MPMSolver:
         self.att_weight = wp.zeros(total, dtype=float, device=dev)
         self.att_velocity = wp.zeros(total, dtype=wp.vec3, device=dev)
         self.grid_reallocations += 1
+        self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
 
     def grid_bytes(self) -> int:
         return self.n_nodes * self.model.n_instances * GRID_BYTES_PER_NODE
@@ -105,10 +126,10 @@ class MPMSolver:
             return
         lo, hi = self.garment_bounds(state)
         extent = (hi - lo).max(axis=0)
-        pad = 2 * (self.config.margin_cells + 2) + 2 * math.ceil(expected_growth / self.dx)
+        pad = 2 * (self.margin_cells + 2) + 2 * math.ceil(expected_growth / self.dx)
         need = np.ceil(extent / self.dx).astype(int) + pad
         if any(n > d for n, d in zip(need, self.dims)):
-            grow = np.maximum(need, (np.asarray(self.dims) * 1.25).astype(int))
+            grow = np.maximum(need, np.ceil(np.asarray(self.dims) * GROWTH_FACTOR).astype(int))
             self._allocate(tuple(int(g) if d < n else int(d) for g, n, d in zip(grow, need, self.dims)))
         self.recenter(state, measure=False)
 
@@ -134,9 +155,21 @@ class MPMSolver:
     # ------------------------------------------------------------------ step-size control
 
     def elastic_dt(self) -> float:
-        """Largest dt resolving the elastic wave across min(dx, typical edge)."""
-        h = min(self.dx, self.model.edge_scale)
-        return self.config.elastic_cfl * h / max(self.model.wave_speed(), 1e-12)
+        """Largest dt resolving the elastic waves: elastic_cfl * min(dx, edge) / c_max (default).
+
+        elastic_length = "split" is the experiment elastic_cfl * min(edge / c_membrane, dx /
+        c_normal) (membrane stress is Lagrangian, so the edge would be its length scale). It is
+        NOT safe: on the demo skirt (edge 2.25 dx) it took 71 substeps at 0.5 and 36 at 1.0, and
+        the latter tore (stretch 2.5x, speed clamps); the grid transfer does bind in-plane waves
+        at dx. Measured onsets are in docs/solver.md ("Substeps"); kept for that record only.
+        """
+        m = self.model
+        if self.config.elastic_length == "min":
+            h = min(self.dx, m.edge_scale)
+            return self.config.elastic_cfl * h / max(m.wave_speed(), 1e-12)
+        membrane = m.edge_scale / max(m.membrane_wave_speed(), 1e-12)
+        normal = self.dx / max(m.normal_wave_speed(), 1e-12)
+        return self.config.elastic_cfl * min(membrane, normal)
 
     def max_dt(self, max_speed: float) -> float:
         """CFL: no particle or body point crosses more than cfl*dx in one substep."""
@@ -146,12 +179,16 @@ class MPMSolver:
     # ------------------------------------------------------------------ the step
 
     def _clear(self):
-        wp.launch(
-            gr.clear_grid,
-            dim=len(self.grid_mass),
-            inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity],
-            device=self.device,
-        )
+        # The node accumulators are zeroed by the previous substep's update_nodes (fused); a
+        # full clearing pass runs only when a P2G was not followed by a grid update.
+        if not self._accumulators_clean:
+            wp.launch(
+                gr.clear_grid,
+                dim=len(self.grid_mass),
+                inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity],
+                device=self.device,
+            )
+        self._accumulators_clean = False
         self.vertex_force.zero_()
 
     def transfer_p2g(self, state: State, dt: float):
@@ -192,29 +229,38 @@ class MPMSolver:
             )
 
     def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
-        """Grid velocity, body collider projection, attachment override."""
+        """Grid velocity, body collider projection, attachment override (one fused node pass).
+
+        The splats (body samples, attached vertices) run first; `grid.update_nodes` then does
+        v = p/m + dt g, the collider projection and the attachment override per node and zeroes
+        the node accumulators for the next substep.
+        """
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         g = wp.vec3(*(m.gravity if gravity is None else gravity))
-        wp.launch(k.grid_velocity, dim=len(self.grid_v), inputs=[self.grid_mass, self.grid_momentum, g, dt, self.config.damping], outputs=[self.grid_v], device=dev)
-        if control is None:
-            return
-        if control.n_samples:
-            wp.launch(
-                col.splat_body_samples,
-                dim=m.n_instances * control.n_samples,
-                inputs=[control.sample_face, control.sample_bary, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, control.n_samples],
-                outputs=[self.col_weight, self.col_velocity, self.col_normal],
-                device=dev,
-            )
-            wp.launch(
-                col.project_collider,
-                dim=len(self.grid_v),
-                inputs=[self.col_weight, self.col_velocity, self.col_normal, m.body_friction, self.n_nodes],
-                outputs=[self.grid_v],
-                device=dev,
-            )
-        if m.n_att:
+        if control is not None and (control.n_samples or (self._cuda and control.sample_capacity)):
+            if control.group_start is not None:
+                # CUDA: launch over the whole sample set (count on the device), so a captured graph
+                # survives the per-frame change of active samples; CPU: only the active ones
+                width = control.sample_capacity if (self._cuda and control.sample_capacity) else control.n_samples
+                wp.launch(
+                    col.splat_merged_samples,
+                    dim=m.n_instances * width,
+                    inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
+                            control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, width,
+                            self.grid_mass],
+                    outputs=[self.col_weight, self.col_velocity, self.col_normal],
+                    device=dev,
+                )
+            else:
+                wp.launch(
+                    col.splat_body_samples,
+                    dim=m.n_instances * control.n_samples,
+                    inputs=[control.sample_face, control.sample_bary, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, control.n_samples, self.grid_mass],
+                    outputs=[self.col_weight, self.col_velocity, self.col_normal],
+                    device=dev,
+                )
+        if control is not None and m.n_att:
             wp.launch(
                 col.splat_attachment,
                 dim=m.n_instances * m.n_att,
@@ -222,7 +268,15 @@ class MPMSolver:
                 outputs=[self.att_weight, self.att_velocity],
                 device=dev,
             )
-            wp.launch(col.apply_attachment, dim=len(self.grid_v), inputs=[self.att_weight, self.att_velocity], outputs=[self.grid_v], device=dev)
+        wp.launch(
+            gr.update_nodes,
+            dim=len(self.grid_v),
+            inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity,
+                    m.body_friction, self.n_nodes, g, dt, self.config.damping],
+            outputs=[self.grid_v],
+            device=dev,
+        )
+        self._accumulators_clean = True
 
     def transfer_g2p(self, state_in: State, state_out: State, control: Control | None, dt: float):
         m, dev = self.model, self.device
@@ -259,12 +313,52 @@ class MPMSolver:
         """One substep: state_in -> state_out. The grid must have been placed (fit_grid)."""
         if self.n_nodes == 0:
             self.fit_grid(state_in)
-        elif self.substeps_since_recenter >= self.config.recenter_every:
+        elif self.substeps_since_recenter >= self.recenter_every:
             self.recenter(state_in)
         self.transfer_p2g(state_in, dt)
         self.grid_update(state_in, control, dt)
         self.transfer_g2p(state_in, state_out, control, dt)
         self.substeps_since_recenter += 1
+
+    def chunk_substeps(self) -> int:
+        """Substeps per run_substeps call that simulate_garment uses: one re-centring period."""
+        return max(1, self.recenter_every)
+
+    def run_substeps(self, s0: State, s1: State, control: Control | None, dt: float, k: int):
+        """k substeps (step + advance_control), ping-ponging s0 -> s1 -> s0 ...; after an odd k the
+        result is in s1. Device only: no host read inside. On CUDA (config.cuda_graphs) the k
+        substeps are captured once into a CUDA graph (starting with a re-centring, so every replay
+        is the same launch sequence) and replayed while dt, k, the buffers and the grid are unchanged.
+        """
+        if self.n_nodes == 0:
+            self.fit_grid(s0)
+        if not (self._cuda and self.config.cuda_graphs):
+            a, b = s0, s1
+            for _ in range(k):
+                self.step(a, b, control, dt)
+                if control is not None:
+                    self.advance_control(control, dt)
+                a, b = b, a
+            return
+        # a replayed graph always starts with a re-centring (harmless right after fit_grid)
+        self.substeps_since_recenter = self.recenter_every if self.config.dense_box is None else 0
+        key = (float(dt), int(k), self.dims, self.grid_mass.ptr, s0.x.ptr, s1.x.ptr,
+               None if control is None else (control.body_x.ptr, control.sample_face.ptr,
+                                             control.sample_capacity or control.n_samples,
+                                             None if control.group_start is None else control.group_start.ptr))
+        if self._graph is None or self._graph[0] != key:
+            with wp.ScopedCapture(device=self.device) as cap:
+                a, b = s0, s1
+                for _ in range(k):
+                    self.step(a, b, control, dt)
+                    if control is not None:
+                        self.advance_control(control, dt)
+                    a, b = b, a
+            self._graph = (key, cap.graph)
+            self.graph_captures += 1
+        wp.capture_launch(self._graph[1])
+        self.graph_launches += 1
+        self.substeps_since_recenter = k
 
     def advance_control(self, control: Control, dt: float):
         if len(control.body_x):

@@ -1,0 +1,268 @@
+"""GPU benchmark in one call: cloth MPM at the reference resolution, dense-cube ratio, rasterizer,
+CPU-vs-GPU agreement. Needs only warp + numpy (the scene comes from bench/data/gpu_scene.npz).
+
+    PYTHONPATH=. python bench/bench_gpu.py --out bench/results            # on the GPU machine
+    PYTHONPATH=. python bench/bench_gpu.py --device cpu --tiny --out /tmp/x  # logic check on CPU
+
+Writes DIR/gpu-<card>.json (card, driver, warp_version, git_rev, sim_ms_per_frame,
+dense_sim_ms_per_frame, render_fps_1080p_100k, floor_ms_per_frame with its formula, settings)
+and prints it. Simulation times are wall clock per simulated frame after warm-up frames, the
+device synchronised at every frame end (simulate_garment reads the garment back each frame).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+import benchmeta  # noqa: E402
+
+SCENE = HERE / "data" / "gpu_scene.npz"
+# HBM bandwidth by card name [bytes/s] (vendor peak): the floor uses it
+HBM = (("H200", 4.8e12), ("H100 PCIe", 2.0e12), ("H100 NVL", 3.9e12), ("H100", 3.35e12), ("A100", 2.0e12))
+AGREEMENT_TOL_M = 1.0e-3  # max vertex difference CPU vs GPU after 3 frames of the skirt at dx = 4 cm
+
+
+def load(prefix):
+    d = np.load(SCENE)
+    g = {k[len(prefix) + 1:]: d[k] for k in d.files if k.startswith(prefix + "_")}
+    g["attachment"] = (g["att_vertex"], g["att_face"], g["att_bary"])
+    g["fps"] = float(g["fps"])
+    return g
+
+
+def simulate(scene, dx, substeps, device, n_frames, config=None, check_depth=True):
+    from solver.mpm import GarmentMaterial, simulate_garment
+
+    return simulate_garment(scene["vertices"], scene["faces"], scene["attachment"], scene["body_faces"],
+                            scene["body_frames"][:n_frames + 1], scene["fps"], GarmentMaterial(), dx, substeps,
+                            device=device, config=config, check_depth=check_depth)
+
+
+def frame_stats(r, warmup):
+    fs = np.asarray(r.timing["frame_s"])[warmup:]
+    ss = np.asarray(r.timing["substep_loop_s"])[warmup:]
+    return {
+        "sim_ms_per_frame": round(1e3 * float(fs.mean()), 3),
+        "substep_loop_ms_per_frame": round(1e3 * float(ss.mean()), 3),
+        "host_ms_per_frame": round(1e3 * float((fs - ss).mean()), 3),
+        "frame_ms_all": [round(1e3 * x, 2) for x in r.timing["frame_s"]],
+        "substeps": r.substeps.tolist(),
+        "grid_dims": r.timing["grid_dims"],
+        "grid_bytes": r.timing["grid_bytes"],
+        "graph_captures": r.timing.get("graph_captures"),
+        "graph_launches": r.timing.get("graph_launches"),
+        "success": bool(r.success.all()),
+        "first_failure": r.first_failure(0),
+        "collider_samples_splatted_max": int(max(r.timing["collider_samples_splatted"])),
+        "body_faces_used_max": int(max(r.timing["body_faces_used"])),
+    }
+
+
+def occupied_nodes(x, dx):
+    """Distinct grid nodes in the quadratic B-spline stencils of the points x (N, 3)."""
+    base = np.floor(x / dx - 0.5).astype(np.int64)
+    offs = np.stack(np.meshgrid([0, 1, 2], [0, 1, 2], [0, 1, 2], indexing="ij"), -1).reshape(-1, 3)
+    nodes = (base[:, None, :] + offs[None]).reshape(-1, 3)
+    return int(np.unique(nodes, axis=0).shape[0])
+
+
+def floor_estimate(scene, r, dx, substeps, bandwidth):
+    """Bytes that one substep must move through HBM (caches assumed to absorb the 27-node stencil
+    re-reads and the atomics' read-modify-write), and the resulting ms per frame."""
+    v = len(scene["vertices"])
+    t = len(scene["faces"])
+    s = int(max(r.timing["collider_samples_splatted"]))
+    box = int(r.timing["grid_nodes_per_instance"])
+    x = r.positions[0, -1].astype(np.float64)
+    cen = x[scene["faces"]].mean(axis=1)
+    occ = occupied_nodes(np.concatenate([x, cen]), dx)
+    per = {
+        # x, v, C read by P2G (60) + mass, force (16); G2P reads x (12), writes x, v, C (60)
+        "vertex": 148,
+        # stress: 3 gathered x (36), d3 12, R0^-1 36, volume 4, force scatter 36, normal column 12;
+        # element P2G: 3 x + 3 v (72), elem x, v (24), mass 4; stress P2G: x, d3, column (36);
+        # update: 3 x + 3 v (72), x, d3 (24), R0^-1 36, writes x, v, d3 (36)
+        "triangle": 136 + 100 + 36 + 168,
+        # face id 4, barycentric 12, group (8 + ~3 face ids 12), 3 corner x + v (72)
+        "collider_sample": 108,
+        # occupied node: P2G flush mass+momentum (16), collider sums (28), attachment (16),
+        # update reads 72 and writes v + clears (72), G2P/elements read v (12)
+        "occupied_node": 216,
+        # empty node of the box: update reads mass + 2 weights (12), writes v + momentum (24)
+        "empty_node": 36,
+    }
+    nbytes = (v * per["vertex"] + t * per["triangle"] + s * per["collider_sample"]
+              + occ * per["occupied_node"] + max(box - occ, 0) * per["empty_node"])
+    return {
+        "floor_ms_per_frame": round(1e3 * substeps * nbytes / bandwidth, 3),
+        "bytes_per_substep": int(nbytes),
+        "formula": "floor_ms_per_frame = 1e3 * substeps * (V*b_vertex + T*b_triangle + S*b_sample + "
+                   "N_occupied*b_occupied + (N_box - N_occupied)*b_empty) / HBM_bandwidth",
+        "bytes_per_item": per,
+        "counts": {"V": v, "T": t, "S": s, "N_occupied": occ, "N_box": box, "substeps": int(substeps)},
+        "hbm_bytes_per_s": bandwidth,
+    }
+
+
+def driver_version(device):
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+                             capture_output=True, text=True, timeout=20).stdout.strip().splitlines()
+        if out:
+            return out[0].strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        import warp as wp
+
+        return ".".join(str(x) for x in wp.context.runtime.driver_version)
+    except Exception:
+        return None
+
+
+def raster_bench(device, n, width, height, repeats):
+    import warp as wp
+
+    from bench_raster import _timed, scene
+    from solver.gaussians import Gaussians, render, render_backward
+
+    params, cam = scene(n, width, height)
+    g = Gaussians.from_numpy(**params, device=device)
+    d_color = wp.array(np.random.default_rng(1).normal(size=(height, width, 3)).astype(np.float32), dtype=wp.vec3, device=device)
+    d_alpha = wp.zeros((height, width), dtype=float, device=device)
+    with wp.ScopedDevice(device):
+        render_backward(render(g, cam), d_color, d_alpha)  # warm-up: compile/load
+        fwd = _timed(lambda: render(g, cam), repeats)
+        both = _timed(lambda: render_backward(render(g, cam), d_color, d_alpha), repeats)
+    return {"gaussians": n, "width": width, "height": height, "render_ms_per_frame": round(fwd, 3),
+            "forward_backward_ms_per_frame": round(both, 3), "render_fps": round(1e3 / fwd, 2)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(HERE / "results"))
+    ap.add_argument("--device", default="cuda:0")
+    ap.add_argument("--tiny", action="store_true", help="small settings: checks the script's logic on CPU")
+    ap.add_argument("--frames", type=int, default=8, help="simulated frames (the first --warmup are not timed)")
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
+    ap.add_argument("--skip", default="", help="comma list of parts to skip: dense,raster,agreement")
+    args = ap.parse_args()
+    skip = set(filter(None, args.skip.split(",")))
+
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    dev = wp.get_device(args.device)
+    t_all = time.perf_counter()
+    rec = benchmeta.machine(str(dev))
+    rec["card"] = dev.name if dev.is_cuda else rec.get("cpu")
+    rec["driver"] = driver_version(dev) if dev.is_cuda else None
+    rec["warp_version"] = wp.config.version
+    rec["benchmark"] = "gpu"
+    rec["tiny"] = bool(args.tiny)
+
+    # --tiny simulates the 720-vertex skirt instead of the dress (CPU: the dress needs 310 substeps)
+    dress = load("skirt" if args.tiny else "dress")
+    extent = float((dress["vertices"].max(0) - dress["vertices"].min(0)).max())
+    if args.tiny:
+        dx, substeps, n_frames, warm, dense_n = extent / 20, 1, 2, 1, 40
+        raster = (5_000, 160, 90, 2)
+    else:
+        dx, substeps, n_frames, warm, dense_n = extent / 100, 400, args.frames, args.warmup, 200
+        raster = (100_000, 1920, 1080, 20)
+    settings = {"garment": ("skirt" if args.tiny else "dress") + " (bench/data/gpu_scene.npz)", "garment_vertices": int(len(dress["vertices"])),
+                "garment_faces": int(len(dress["faces"])), "body_faces": int(len(dress["body_faces"])),
+                "garment_extent_m": round(extent, 4), "dx": dx, "substeps_requested": substeps, "fps": dress["fps"],
+                "frames": n_frames, "warmup_frames": warm, "materials": "GarmentMaterial() defaults", "check_depth": True}
+    rec["settings"] = settings
+    rec.update(dx=dx, substeps=substeps, garment_vertices=settings["garment_vertices"])
+    print("settings", json.dumps(settings), flush=True)
+
+    # 1. moving-box grid (the default), warm-up run first (kernel compilation), then timed
+    simulate(dress, dx, substeps, dev, 1)
+    r = simulate(dress, dx, substeps, dev, n_frames)
+    box = frame_stats(r, warm)
+    rec["box"] = box
+    rec["sim_ms_per_frame"] = box["sim_ms_per_frame"]
+    rec["substeps_taken"] = int(max(r.substeps))
+    print("box", json.dumps(box), flush=True)
+
+    # 2. floor from bytes moved per substep
+    bw = args.hbm_gbps * 1e9 if args.hbm_gbps else next((b for name, b in HBM if name in (dev.name or "")), 3.35e12)
+    fl = floor_estimate(dress, r, dx, rec["substeps_taken"], bw)
+    rec["floor"] = fl
+    rec["floor_ms_per_frame"] = fl["floor_ms_per_frame"]
+    rec["floor_formula"] = fl["formula"]
+    print("floor", json.dumps(fl), flush=True)
+
+    # 3. dense fixed cube (the reference layout), same scene and settings, in the same run
+    if "dense" not in skip:
+        from solver.mpm import SolverConfig
+
+        lo_b = np.minimum(dress["vertices"].min(0), dress["body_frames"][:n_frames + 1].reshape(-1, 3).min(0))
+        hi_b = np.maximum(dress["vertices"].max(0), dress["body_frames"][:n_frames + 1].reshape(-1, 3).max(0))
+        centre = 0.5 * (dress["vertices"].min(0) + dress["vertices"].max(0))
+        half = 0.5 * dense_n * dx
+        lo = np.floor((centre - half) / dx) * dx  # on the dx lattice, like the moving box's origin
+        hi = lo + (dense_n - 1e-3) * dx  # dense_n cells, dense_n + 1 nodes a side (no float round-up)
+        cfg = SolverConfig(dense_box=(tuple(lo), tuple(hi)))
+        simulate(dress, dx, substeps, dev, 1, config=cfg)
+        rd = simulate(dress, dx, substeps, dev, n_frames, config=cfg)
+        dense = frame_stats(rd, warm)
+        dense["cube"] = f"{dense_n}^3 cells"
+        dense["covers_body_box"] = bool(np.all(lo <= lo_b) and np.all(hi >= hi_b))
+        dense["max_vertex_diff_vs_box_m"] = float(np.abs(rd.positions - r.positions).max())
+        rec["dense"] = dense
+        rec["dense_sim_ms_per_frame"] = dense["sim_ms_per_frame"]
+        rec["dense_over_box"] = round(dense["sim_ms_per_frame"] / max(box["sim_ms_per_frame"], 1e-9), 2)
+        print("dense", json.dumps(dense), flush=True)
+
+    # 4. rasterizer (bench/bench_raster.py's scene): 100k Gaussians at 1920x1080
+    if "raster" not in skip:
+        rr = raster_bench(dev, *raster)
+        rec["raster"] = rr
+        rec["render_fps_1080p_100k"] = rr["render_fps"] if not args.tiny else None
+        rec["render_ms_1080p_100k"] = rr["render_ms_per_frame"] if not args.tiny else None
+        rec["train_step_ms_1080p_100k"] = rr["forward_backward_ms_per_frame"] if not args.tiny else None
+        print("raster", json.dumps(rr), flush=True)
+
+    # 5. CPU vs this device on a small case (the demo skirt, dx = 4 cm, CFL substeps, 3 frames)
+    if "agreement" not in skip:
+        skirt = load("skirt")
+        a = simulate(skirt, 0.04, 1, "cpu", 3)
+        b = simulate(skirt, 0.04, 1, dev, 3)
+        diff = float(np.abs(a.positions - b.positions).max())
+        rec["agreement"] = {"case": "skirt 720 vertices, dx 0.04, CFL substeps, 3 frames", "substeps": a.substeps.tolist(),
+                            "max_vertex_diff_m": diff, "tolerance_m": AGREEMENT_TOL_M, "pass": diff <= AGREEMENT_TOL_M,
+                            "cpu_success": bool(a.success.all()), "device_success": bool(b.success.all())}
+        print("agreement", json.dumps(rec["agreement"]), flush=True)
+
+    rec["bench_wall_s"] = round(time.perf_counter() - t_all, 1)
+    card = re.sub(r"[^A-Za-z0-9]+", "-", str(rec["card"] or "unknown")).strip("-").lower()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"gpu-{card}{'-tiny' if args.tiny else ''}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rec, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, path)
+    print(json.dumps({k: rec.get(k) for k in ("card", "sim_ms_per_frame", "dense_sim_ms_per_frame", "floor_ms_per_frame",
+                                              "render_fps_1080p_100k", "substeps_taken")}))
+    print(path)
+
+
+if __name__ == "__main__":
+    main()
