@@ -7,7 +7,7 @@ DEMO      := examples/demo/avatarbake.toml
 JOBS      ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup blender-venv test-extras demo test test-fast bench clean capture help
+.PHONY: setup blender-venv chromium test-extras demo test test-fast bench clean capture help
 
 help:
 	@echo "make setup   - create .venv and install avatarbake (editable) with its extras"
@@ -41,7 +41,11 @@ setup: $(BIN)/.avatarbake-setup
 
 blender-venv: .venv-blender/.stamp
 
-test-extras: .venv-gsplat2usd/.stamp .venv-blender/.stamp
+# The report's browser test opens the page in Debian's headless Chromium.
+chromium:
+	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium fonts-dejavu-core)
+
+test-extras: .venv-gsplat2usd/.stamp .venv-blender/.stamp chromium
 
 demo: setup
 	$(BIN)/avatarbake -p $(DEMO) build -j $(JOBS)

@@ -13,4 +13,8 @@ STAGE_MODULES: list[str] = [
     "stages.simulate",
     "stages.bake",
     "stages.eval_physics",
+    "stages.stress",
+    "stages.speed_error",
+    "stages.peer",
+    "stages.report",
 ]

@@ -469,7 +469,7 @@ def _blender_main(args) -> int:
     from mathutils import Matrix
 
     t0 = time.perf_counter()
-    data = np.load(args.scene)
+    data = np.load(args.scene, allow_pickle=False)
     cams = json.loads(Path(args.cameras).read_text())["cameras"]
     look = dict(DEFAULT_LOOK)
     if args.look:

@@ -21,7 +21,7 @@ def _outputs(out):
 
 @pytest.mark.slow
 def test_dask_build_equals_local_build(abproject, tmp_path):
-    from conftest import ABProject
+    from abproject import ABProject
 
     abproject.cli("build", "-j", "2")
     local = _outputs(abproject.out)
