@@ -78,7 +78,9 @@ def load_motion(cap, motion: dict, inputs: dict, train_clip: str = "train", max_
 
 
 def attachment_of(cap):
-    return (cap["attach_vertex_ids"], cap["attach_body_faces"], cap["attach_barycentric"])
+    """(vertex ids, body triangles, barycentrics, offsets along the triangle normal [m])."""
+    return (cap["attach_vertex_ids"], cap["attach_body_faces"], cap["attach_barycentric"],
+            cap["attach_normal_offset"])
 
 
 def garment_rest(cap, train_clip: str) -> np.ndarray:

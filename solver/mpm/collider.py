@@ -455,6 +455,7 @@ def follow_attachment(
     att_vertex: wp.array(dtype=int),
     att_tri: wp.array(dtype=int),
     att_bary: wp.array(dtype=wp.vec3),
+    att_offset: wp.array(dtype=float),
     body_faces: wp.array(dtype=wp.vec3i),
     body_x: wp.array(dtype=wp.vec3),
     body_v: wp.array(dtype=wp.vec3),
@@ -464,16 +465,22 @@ def follow_attachment(
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
 ):
-    """Attached vertices ride their body triangle: position at the end of the step, body velocity."""
+    """Attached vertices ride their body triangle, ``att_offset`` metres along its unit normal
+    (a waistband sits on the skin, not in it): position at the end of the step, body velocity."""
     tid = wp.tid()
     b = tid // n_att
     a = tid - b * n_att
     f = body_faces[att_tri[a]]
     bc = att_bary[a]
     vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
-    pos = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
+    x0 = body_x[f[0]] + dt * body_v[f[0]]
+    x1 = body_x[f[1]] + dt * body_v[f[1]]
+    x2 = body_x[f[2]] + dt * body_v[f[2]]
+    n = wp.cross(x1 - x0, x2 - x0)
+    length = wp.length(n)
+    normal = wp.where(length > 1.0e-20, n / length, wp.vec3(0.0))
     p = b * n_verts + att_vertex[a]
-    x_out[p] = pos + dt * vel
+    x_out[p] = bc[0] * x0 + bc[1] * x1 + bc[2] * x2 + att_offset[a] * normal
     v_out[p] = vel
 
 

@@ -39,6 +39,7 @@ class Model:
     att_vertex: wp.array
     att_tri: wp.array
     att_bary: wp.array
+    att_offset: wp.array
     n_att: int
     body_faces: wp.array
     n_body_faces: int
@@ -147,11 +148,15 @@ def build_model(
         att_v = np.zeros(0, np.int32)
         att_t = np.zeros(0, np.int32)
         att_b = np.zeros((0, 3), np.float32)
+        att_o = np.zeros(0, np.float32)
     else:
         att_v = np.asarray(attachment[0], dtype=np.int32).reshape(-1)
         att_t = np.asarray(attachment[1], dtype=np.int32).reshape(-1)
         att_b = np.asarray(attachment[2], dtype=np.float32).reshape(-1, 3)
-        if not (att_v.size == att_t.size == att_b.shape[0]):
+        # optional 4th entry: offsets along the body triangle's normal [m]
+        att_o = (np.asarray(attachment[3], dtype=np.float32).reshape(-1) if len(attachment) > 3
+                 else np.zeros(att_v.size, np.float32))
+        if not (att_v.size == att_t.size == att_b.shape[0] == att_o.size):
             raise ValueError("attachment arrays must have one entry per attached vertex")
     body_faces = np.zeros((0, 3), np.int32) if body_faces is None else np.asarray(body_faces, dtype=np.int32).reshape(-1, 3)
     if att_t.size and (body_faces.shape[0] == 0 or att_t.max() >= body_faces.shape[0]):
@@ -200,6 +205,7 @@ def build_model(
         att_vertex=arr(att_v, int),
         att_tri=arr(att_t, int),
         att_bary=arr(att_b, wp.vec3),
+        att_offset=arr(att_o, float),
         n_att=int(att_v.size),
         body_faces=arr(body_faces, wp.vec3i),
         n_body_faces=int(body_faces.shape[0]),

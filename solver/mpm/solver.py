@@ -293,7 +293,7 @@ class MPMSolver:
             wp.launch(
                 col.follow_attachment,
                 dim=m.n_instances * m.n_att,
-                inputs=[m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_x, control.body_v, dt, m.n_verts, m.n_att],
+                inputs=[m.att_vertex, m.att_tri, m.att_bary, m.att_offset, m.body_faces, control.body_x, control.body_v, dt, m.n_verts, m.n_att],
                 outputs=[state_out.x, state_out.v],
                 device=dev,
             )
