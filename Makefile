@@ -7,7 +7,7 @@ DEMO      := examples/demo/avatarbake.toml
 JOBS      ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup blender-venv chromium test-extras demo test test-fast bench clean capture help
+.PHONY: setup blender-venv chromium test-extras demo test test-fast bench bench-gpu clean capture help
 
 help:
 	@echo "make setup   - create .venv and install avatarbake (editable) with its extras"
@@ -49,6 +49,7 @@ test-extras: .venv-gsplat2usd/.stamp .venv-blender/.stamp chromium
 
 demo: setup
 	$(BIN)/avatarbake -p $(DEMO) build -j $(JOBS)
+	@$(BIN)/avatarbake -q -p $(DEMO) report
 
 test: setup test-extras
 	$(BIN)/python -m pytest -q tests
@@ -59,6 +60,21 @@ test-fast: setup test-extras
 bench: setup
 	@mkdir -p bench/results
 	$(BIN)/python bench/bench_engine.py
+	$(BIN)/python bench/bench_usd_bake.py
+	$(BIN)/python bench/bench_solver.py
+	$(BIN)/python bench/bench_raster.py --device cpu --write
+	$(BIN)/python bench/bench_farm.py
+
+# On a GPU machine (see README): simulation, dense-cube ratio, rasterizer, CPU/GPU agreement.
+bench-gpu:
+	PYTHONPATH=. python3 bench/bench_gpu.py --out bench/results
+
+capture: setup blender-venv
+	$(BIN)/avatarbake -p examples/synth build synth
+	rm -rf examples/demo/capture.new
+	cp -r out/synth/synth/capture examples/demo/capture.new
+	rm -rf examples/demo/capture && mv examples/demo/capture.new examples/demo/capture
+	$(BIN)/avatarbake check-capture examples/demo/capture
 
 clean:
 	rm -rf out .pytest_cache

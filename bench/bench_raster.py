@@ -53,6 +53,7 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--height", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--write", action="store_true", help="also write bench/results/raster-<device>.json")
     args = ap.parse_args()
 
     wp.config.quiet = True
@@ -69,7 +70,7 @@ def main() -> None:
         forward_ms = _timed(lambda: render(g, cam), args.repeats)
         both_ms = _timed(lambda: render_backward(render(g, cam), d_color, d_alpha), args.repeats)
         r = render(g, cam)
-    print(json.dumps({
+    record = {
         "render_ms_per_frame": round(forward_ms, 3),
         "forward_backward_ms_per_frame": round(both_ms, 3),
         "gaussians": args.gaussians,
@@ -79,7 +80,17 @@ def main() -> None:
         "card": device.name,
         "tile_intersections": r.num_intersections,
         "mean_alpha": round(float(r.alpha_numpy().mean()), 4),
-    }))
+    }
+    print(json.dumps(record))
+    if args.write:
+        import sys
+        from pathlib import Path
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        import benchmeta
+
+        record = dict(benchmeta.machine(str(device)), **record)
+        print("wrote", benchmeta.write(f"raster-{str(device).replace(':', '')}", record))
 
 
 if __name__ == "__main__":

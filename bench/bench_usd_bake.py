@@ -94,7 +94,7 @@ def main() -> None:
             errors = [str(issue) for issue in usd_io.validation_errors(shot)]
             results[label] = {"seconds_best": min(timings), "seconds_all": timings, "cache_bytes": size,
                               "validation_errors": errors}
-    print(json.dumps({
+    record = {
         "benchmark": "usd_io.write_bake",
         "frames": args.frames,
         "garment_vertices": len(rest),
@@ -103,7 +103,13 @@ def main() -> None:
         "results": results,
         "meets_target": results["garment_only"]["seconds_best"] <= 1.0 and not results["garment_only"]["validation_errors"],
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
-    }, indent=2))
+    }
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import benchmeta
+
+    record.update(benchmeta.machine("cpu"))
+    print(json.dumps(record, indent=2))
+    print("wrote", benchmeta.write("usd-bake-cpu", record))
 
 
 if __name__ == "__main__":
