@@ -181,6 +181,11 @@ def simulate_garment(
     frame_dt = 1.0 / fps
     g = float(np.linalg.norm(model.gravity))
 
+    # Edges with both ends attached are stretched by the body, not the solver: not judged.
+    free_edge = ~(attached[model.edges_np[:, 0]] & attached[model.edges_np[:, 1]]) if model.edges_np.size else \
+        np.zeros(0, dtype=bool)
+    judged_edges = model.edges_np[free_edge]
+
     def record(n, x_np, v_np, body_x):
         pos[:, n] = x_np
         vel[:, n] = v_np
@@ -190,7 +195,7 @@ def simulate_garment(
             why = []
             if not np.all(np.isfinite(x_np[i])):
                 why.append("non-finite positions")
-            stretch[i, n] = edge_stretch(x_np[i], model.edges_np, model.rest_edge_len[i])
+            stretch[i, n] = edge_stretch(x_np[i], judged_edges, model.rest_edge_len[i][free_edge])
             if stretch[i, n] > STRETCH_LIMIT:
                 why.append(f"edge stretch {stretch[i, n]:.2f}x > {STRETCH_LIMIT:.0f}x rest")
             depth[i, n] = float(d[i].max()) if n_v else 0.0
