@@ -127,7 +127,8 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
 
     Density, shear and normal stiffness stay at ``base_material``'s values: only stiffness to
     density ratios are identifiable (see stages/fit_physics.py). Frame 0 of ``tracked`` is the
-    start state; the residual is every later frame's vertex positions, in metres.
+    rest shape and start state are ``rest_vertices`` (frame 0 of ``tracked``, resolved out of the
+    body by the caller where needed); the residual is every later frame's positions, in metres.
 
     The sway of a garment makes the loss oscillate in E, so a batched coarse scan over
     ``scan_decades`` (relative to the base E) picks the basin, then LM refines within
@@ -153,7 +154,7 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     def residuals(thetas, steps):
         result = simulate_garment(rest_vertices, faces, attachment, body_faces, body_frames, fps,
                                   materials(thetas), dx=dx, substeps=steps, device=device,
-                                  initial_vertices=tracked[0], resolve_initial_penetration=True)
+                                  initial_vertices=rest_vertices, resolve_initial_penetration=True)
         rows = (result.positions[:, 1:].astype(np.float64) - tracked[None, 1:]).reshape(len(thetas), -1)
         rows[~result.ok.all(axis=1)] = np.nan
         return rows

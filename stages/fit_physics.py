@@ -67,7 +67,9 @@ class FitPhysics(Stage):
             body = pose_body(cap, local[window])
         else:
             body = cap["body_frames"][window]
-        rest = tracked[0]
+        from stages.motion import resolved
+
+        rest = resolved(cap, tracked[0], body[0])    # rest shape and start state
         base = GarmentMaterial()
         args = (rest, cap["garment_faces"], attachment_of(cap), cap["body_faces"], body, cap.fps)
 

@@ -59,7 +59,7 @@ def load_motion(cap, motion: dict, inputs: dict, train_clip: str = "train", max_
         local = cap["rig_local_transforms"][window] if "rig_local_transforms" in cap.arrays else None
         body = pose_body(cap, local) if local is not None else cap["body_frames"][window]
         tracked = cap["garment_frames"][window]
-        return BodyMotion(motion["name"], frame_start, fps, body, local, tracked[0], tracked)
+        return BodyMotion(motion["name"], frame_start, fps, body, local, resolved(cap, tracked[0], body[0]), tracked)
     if "rig_local_transforms" not in cap.arrays:
         raise StageError(f"motion {motion['name']!r}: a motion file needs a capture with a body rig")
     with np.load(inputs["motion_file"], allow_pickle=False) as data:
@@ -72,9 +72,8 @@ def load_motion(cap, motion: dict, inputs: dict, train_clip: str = "train", max_
                          f"got {local.shape}")
     if max_frames:
         local = local[:max_frames]
-    start = cap.clip_slice(train_clip).start
     return BodyMotion(motion["name"], 0, fps, pose_body(cap, local), local,
-                      cap["garment_frames"][start], None)
+                      garment_rest(cap, train_clip), None)
 
 
 def attachment_of(cap):
@@ -83,5 +82,25 @@ def attachment_of(cap):
             cap["attach_normal_offset"])
 
 
+# Tracked garments dip into the body here and there (the capture's own simulator has a contact
+# tolerance; real trackers are worse). Start states and rest shapes are moved this far outside.
+PENETRATION_OFFSET_M = 0.01
+
+
+def resolved(cap, garment: np.ndarray, body_vertices: np.ndarray) -> np.ndarray:
+    from solver.mpm import push_out_of_body
+
+    return push_out_of_body(garment, body_vertices, cap["body_faces"], PENETRATION_OFFSET_M,
+                            keep_ids=cap["attach_vertex_ids"])[0]
+
+
 def garment_rest(cap, train_clip: str) -> np.ndarray:
-    return cap["garment_frames"][cap.clip_slice(train_clip).start]
+    """The rest shape: the training clip's first tracked frame, resolved out of the body."""
+    first = cap.clip_slice(train_clip).start
+    return resolved(cap, cap["garment_frames"][first], body_at(cap, first))
+
+
+def body_at(cap, index: int) -> np.ndarray:
+    if "rig_local_transforms" in cap.arrays:
+        return pose_body(cap, cap["rig_local_transforms"][index:index + 1])[0]
+    return cap["body_frames"][index]

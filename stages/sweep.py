@@ -25,6 +25,7 @@ class SweepScene:
     body_frames: np.ndarray
     fps: float
     tracked: np.ndarray | None = None
+    start: np.ndarray | None = None
 
 
 def scene_from_ingest(ingest_dir: Path, motion: str = "capture:test", frames: int = 0,
@@ -35,7 +36,7 @@ def scene_from_ingest(ingest_dir: Path, motion: str = "capture:test", frames: in
     cap = load_ingested(Path(ingest_dir))
     m = load_motion(cap, {"name": "sweep", "source": motion}, {}, train_clip, frames)
     return SweepScene(garment_rest(cap, train_clip), cap["garment_faces"], attachment_of(cap),
-                      cap["body_faces"], m.body_frames, m.fps, m.tracked)
+                      cap["body_faces"], m.body_frames, m.fps, m.tracked, m.garment_start)
 
 
 def grid(**values) -> list[dict]:
@@ -53,7 +54,7 @@ def run_batch(scene: SweepScene, variants: list[dict], dx: float, substeps: int,
     started = time.perf_counter()
     result = simulate_garment(scene.rest, scene.faces, scene.attachment, scene.body_faces, scene.body_frames,
                               scene.fps, materials, dx=dx, substeps=substeps, device=device,
-                              initial_vertices=scene.tracked[0] if scene.tracked is not None else None,
+                              initial_vertices=scene.start,
                               resolve_initial_penetration=True)
     wall = time.perf_counter() - started
     records = []

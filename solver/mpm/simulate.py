@@ -99,6 +99,28 @@ def push_out(model, state, body_x: np.ndarray, offset: float, device: str) -> in
     return int(np.any(x != x_old, axis=-1).sum())
 
 
+def push_out_of_body(vertices, body_vertices, body_faces, offset: float, keep_ids=(), device: str = "cpu"):
+    """(V,3) vertices with those inside the closed body mesh moved ``offset`` outside its surface.
+
+    Tracked garments often dip into the body (a tracker's or another simulator's contact
+    tolerance); the velocity projection can only stop further penetration, so the start state
+    (and a rest shape taken from tracking) is resolved first. ``keep_ids`` (attached vertices)
+    stay where they are. Returns (new vertices, number moved).
+    """
+    x = np.asarray(vertices, dtype=np.float32)
+    pts = wp.array(np.asarray(body_vertices, dtype=np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(np.asarray(body_faces, dtype=np.int32).reshape(-1), dtype=int, device=device)
+    mesh = wp.Mesh(points=pts, indices=idx)
+    x_in = wp.array(x, dtype=wp.vec3, device=device)
+    out = wp.clone(x_in)
+    moved = wp.zeros(1, dtype=int, device=device)
+    wp.launch(col.push_out_of_body, dim=len(x), inputs=[mesh.id, x_in, float(offset), out, moved], device=device)
+    result = out.numpy().astype(np.float64)
+    keep = np.asarray(keep_ids, dtype=np.int64)
+    result[keep] = np.asarray(vertices, dtype=np.float64)[keep]
+    return result, int(np.any(result != np.asarray(vertices, dtype=np.float64), axis=-1).sum())
+
+
 def simulate_garment(
     rest_vertices,
     faces,
