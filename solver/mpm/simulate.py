@@ -115,10 +115,12 @@ def push_out_of_body(vertices, body_vertices, body_faces, offset: float, keep_id
     out = wp.clone(x_in)
     moved = wp.zeros(1, dtype=int, device=device)
     wp.launch(col.push_out_of_body, dim=len(x), inputs=[mesh.id, x_in, float(offset), out, moved], device=device)
-    result = out.numpy().astype(np.float64)
-    keep = np.asarray(keep_ids, dtype=np.int64)
-    result[keep] = np.asarray(vertices, dtype=np.float64)[keep]
-    return result, int(np.any(result != np.asarray(vertices, dtype=np.float64), axis=-1).sum())
+    pushed = out.numpy()
+    changed = np.any(pushed != x, axis=-1)
+    changed[np.asarray(keep_ids, dtype=np.int64)] = False
+    result = np.array(vertices, dtype=np.float64)      # untouched vertices keep full precision
+    result[changed] = pushed[changed]
+    return result, int(changed.sum())
 
 
 def simulate_garment(
