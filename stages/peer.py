@@ -101,7 +101,7 @@ class Peer(Stage):
             raise StageError(f"[peer] motion {p.motion!r} has fewer than 2 frames")
         faces = cap["garment_faces"]
         tracked = motion.tracked.astype(np.float64)
-        ids, tri, bary = attachment_of(cap)
+        ids, tri, bary = attachment_of(cap)[:3]   # Newton keeps the offset it starts with
 
         def score(positions):
             m = sequence_metrics(np.asarray(positions, np.float64)[1:k], tracked[1:k], faces,
