@@ -36,7 +36,7 @@ class FitPhysicsParams:
 @register
 class FitPhysics(Stage):
     name = "fit_physics"
-    version = 1
+    version = 2
     Params = FitPhysicsParams
     outputs = ("physics.usda", PHYSICS_JSON, "fit.json")
     description = "fit E (E/rho) and the rest-shape scale alpha to the tracked garment (LM, batched)"
@@ -133,5 +133,6 @@ def _sensitivity(simulate, tracked, material):
     return {"parameters": ["log10_youngs_modulus", "log10_density", "log10_shear_and_normal_stiffness"],
             "singular_values_m_per_decade": s.tolist(),
             "weakest_direction": vt[-1].tolist(),
-            "note": "a near-zero singular value along ~(1,1,1)/sqrt(3) means only stiffness/density "
-                    "ratios are identifiable"}
+            "note": "singular values of d(positions)/d(parameters) [m per decade] and the least "
+                    "sensitive direction; scaling E, rho, gamma, kappa together leaves the motion "
+                    "unchanged exactly (tests/fitting/test_fit.py), so only ratios are fitted"}
