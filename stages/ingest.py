@@ -25,7 +25,7 @@ class IngestParams:
 @register
 class Ingest(Stage):
     name = "ingest"
-    version = 1
+    version = 2
     Params = IngestParams
     config_table = "capture"
     outputs = (ARRAYS, IMAGES, SUMMARY)
@@ -109,10 +109,9 @@ class Ingest(Stage):
 
 
 def _save_npz(path: Path, arrays: dict, compressed: bool = False) -> None:
-    import numpy as np
+    from stages.npz import save_npz
 
-    with open(path, "wb") as fh:
-        (np.savez_compressed if compressed else np.savez)(fh, **arrays)
+    save_npz(path, arrays, compressed)
 
 
 @dataclass

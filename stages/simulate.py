@@ -31,7 +31,7 @@ def material_from_fit(fit_dir, **overrides):
 @register
 class Simulate(Stage):
     name = "simulate"
-    version = 1
+    version = 2
     Params = SimulateParams
     fan_out = "motion"
     outputs = (OUTPUT, REPORT)
@@ -75,13 +75,14 @@ class Simulate(Stage):
             raise StageError(f"motion {ctx.motion['name']!r}: {len(failures)} frame(s) failed; first at "
                              f"frame {first['frame']}: {first['reason']} (set [simulate] "
                              f"allow_failed_frames = true to publish anyway)")
-        with open(ctx.out / OUTPUT, "wb") as fh:
-            np.savez(fh, positions=result.positions[0].astype(np.float32),
+        from stages.npz import save_npz
+
+        save_npz(ctx.out / OUTPUT, dict(positions=result.positions[0].astype(np.float32),
                      velocities=result.velocities[0].astype(np.float32),
                      body_vertices=motion.body_frames.astype(np.float32),
                      local_transforms=(motion.local_transforms if motion.local_transforms is not None
                                        else np.zeros((0, 0, 4, 4))),
-                     frame_start=np.int64(motion.frame_start), fps=np.float64(motion.fps), ok=ok)
+                     frame_start=np.int64(motion.frame_start), fps=np.float64(motion.fps), ok=ok))
         ms = result.timing.get("ms_per_frame") or result.timing.get("sim_ms_per_frame")
         ctx.record(device=p.device, frames=n, success=bool(ok.all()), ms_per_frame=ms)
 
