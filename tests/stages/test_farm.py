@@ -1,8 +1,6 @@
 """Batch bakes and sweeps on a 2-worker Dask LocalCluster equal the local executor's."""
 import json
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -12,7 +10,7 @@ import pytest
 pytest.importorskip("distributed")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from tiny_capture import write_tiny_capture  # noqa: E402
+from tiny_capture import cli, write_tiny_capture  # noqa: E402
 
 PROJECT = """\
 [project]
@@ -38,14 +36,6 @@ source = "capture:test"
 name = "again"
 source = "capture:train"
 """
-
-
-def cli(project, *args):
-    env = {k: v for k, v in os.environ.items() if k != "AVATARBAKE_STAGES"}
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(project), *args],
-                          capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return proc
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,5 @@
 """The physics half of the pipeline end to end through the CLI on a tiny capture."""
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -9,7 +7,7 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from tiny_capture import write_tiny_capture  # noqa: E402
+from tiny_capture import cli, write_tiny_capture  # noqa: E402
 
 PROJECT = """\
 [project]
@@ -33,14 +31,6 @@ samples = 2000
 name = "test"
 source = "capture:test"
 """
-
-
-def cli(project, *args):
-    env = {k: v for k, v in os.environ.items() if k != "AVATARBAKE_STAGES"}
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(project), *args],
-                          capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return proc
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,21 @@ that stages wire up and write valid files, never used as ground truth for physic
 """
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
+
+
+def cli(project, *args, timeout=900):
+    """Run `avatarbake -p project ARGS` with the built-in stages; fail with its output."""
+    env = {k: v for k, v in os.environ.items() if k != "AVATARBAKE_STAGES"}
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(project), *args],
+                          capture_output=True, text=True, env=env, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc
 
 
 def write_tiny_capture(folder: Path, frames_per_clip: int = 4, size: int = 32) -> Path:
