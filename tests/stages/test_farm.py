@@ -69,7 +69,7 @@ def test_batch_bake_on_local_cluster_equals_local(projects):
     cli(local, "bake-batch")
     log = json.loads((local / "out/.avatarbake/logs/last-build.json").read_text())
     ran = sorted(n for n, t in log["tasks"].items() if t["action"] == "run")
-    assert ran == ["bake[third]", "simulate[third]"]
+    assert ran == ["bake[third]", "render[third]", "simulate[third]"]
 
 
 @pytest.mark.slow
