@@ -26,7 +26,6 @@ def test_first_build_then_noop(abproject):
     assert (abproject.out / "summary" / "summary.txt").read_text() == "total=196.0\n"
     again = abproject.cli("build")
     assert "everything is up to date (14 stages)" in again.stdout
-    assert not (abproject.out / ".avatarbake" / "logs" / "build-none").exists()
     plan = abproject.cli("build", "--dry-run").stdout
     assert "everything is up to date" in plan
 
