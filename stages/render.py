@@ -38,6 +38,26 @@ class RenderParams:
     device: str = "cpu"
 
 
+def check_motion_matches_fit(arrays, cap, body, garment) -> None:
+    """A simulated motion's body (N,Vb,3) and garment (N,Vg,3) must have the vertex counts
+    of the meshes the Gaussians were fitted on (their face ids index those meshes)."""
+    if body.shape[1] != int(arrays["num_body_vertices"]) or garment.shape[1] != len(cap["garment_frames"][0]):
+        raise StageError("simulate output does not match the fitted meshes' vertex counts")
+
+
+def posed_gaussians(model, cap, body_vertices, garment_vertices, device="cpu", shadow=True, bound=None):
+    """The fitted Gaussians on one frame of a motion: (vertices, faces, solver Gaussians).
+
+    The mesh is body then garment (`fit_appearance.combined_mesh`), the Gaussians' parent
+    faces index it, and `model.gaussians` applies the binding (solver/gaussians/binding.py:
+    position = k R_f t + c_f, scale = k exp(s), rotation = q_f (x) q) and, with ``shadow``,
+    the pose's shading. Shared by `render` (images) and `bake` (time-sampled splats)."""
+    from stages.fit_appearance import combined_mesh
+
+    verts, faces = combined_mesh(cap, body_vertices, garment_vertices)
+    return verts, faces, model.gaussians(verts, faces, device, shadow=shadow, bound=bound)
+
+
 def turntable_camera(cams, angle: float):
     """A camera on the capture rig's mean circle (radius, height, look-at height), at ``angle``."""
     import numpy as np
@@ -170,7 +190,7 @@ class Render(Stage):
         import numpy as np
         import warp as wp
 
-        from stages.fit_appearance import combined_mesh, load_appearance, solver_cameras
+        from stages.fit_appearance import load_appearance, solver_cameras
         from stages.ingest import load_ingested
 
         wp.config.quiet = True
@@ -182,8 +202,7 @@ class Render(Stage):
             garment = data["positions"].astype(np.float64)
             body = data["body_vertices"].astype(np.float64)
             frame_start = int(data["frame_start"])
-        if body.shape[1] != int(arrays["num_body_vertices"]) or garment.shape[1] != len(cap["garment_frames"][0]):
-            raise StageError("simulate output does not match the fitted meshes' vertex counts")
+        check_motion_matches_fit(arrays, cap, body, garment)
         cams = solver_cameras(cap)
         names = [str(n) for n in cap["camera_names"]]
         chosen = list(p.cameras) or names
@@ -205,8 +224,7 @@ class Render(Stage):
         faces = None
         for k, i in enumerate(frames):
             t0 = time.perf_counter()
-            verts, faces = combined_mesh(cap, body[i], garment[i])
-            g = model.gaussians(verts, faces, p.device, shadow=p.shadow, bound=bound)
+            verts, faces, g = posed_gaussians(model, cap, body[i], garment[i], p.device, shadow=p.shadow, bound=bound)
             g_ab = ablation.gaussians(verts, faces, p.device, shadow=False, bound=bound_ab) if do_ablation else None
             frame = frame_start + i
             for name, ci in views:

@@ -22,7 +22,8 @@ from .garment import (  # noqa: E402
 from .validation import ValidationIssue, UsdValidationFailed, assert_valid, validate, validation_errors  # noqa: E402
 from .splats import GaussianSplats, read_gaussians, write_gaussians  # noqa: E402
 from .ply import read_gaussians_ply, write_gaussians_ply  # noqa: E402
-from .assembly import BakedGarment, SplatFrames, read_baked_garment, write_asset, write_bake  # noqa: E402
+from .assembly import BakedGarment, SplatFrames, read_baked_garment, read_baked_splats, write_asset, write_bake  # noqa: E402
+from .clips import CLIP_FOLDER, MANIFEST_NAME, clip_file_name, clip_ranges  # noqa: E402
 from . import layout  # noqa: E402
 
 __all__ = [
@@ -30,6 +31,7 @@ __all__ = [
     "write_body_rig", "write_body_mesh_sequence", "read_body", "BodyRig",
     "write_garment", "write_physics_overlay", "read_garment", "read_garment_physics", "physics_fallbacks", "GarmentAsset",
     "GaussianSplats", "write_gaussians", "read_gaussians", "write_gaussians_ply", "read_gaussians_ply",
-    "write_asset", "write_bake", "SplatFrames", "read_baked_garment", "BakedGarment",
+    "write_asset", "write_bake", "SplatFrames", "read_baked_garment", "read_baked_splats", "BakedGarment",
+    "CLIP_FOLDER", "MANIFEST_NAME", "clip_file_name", "clip_ranges",
     "validate", "validation_errors", "assert_valid", "ValidationIssue", "UsdValidationFailed", "layout",
 ]

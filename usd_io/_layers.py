@@ -74,15 +74,29 @@ def new_stage(
     return Usd.Stage.Open(new_layer(default_prim, provenance, fps, frame_range, file_format))
 
 
-def save_layer_atomically(layer: Sdf.Layer, path: str | os.PathLike) -> Path:
-    """Export `layer` to `path` through a temporary file in the same folder + rename."""
+def save_layer_atomically(layer: Sdf.Layer, path: str | os.PathLike, edit=None) -> Path:
+    """Export `layer` to `path` through a temporary file in the same folder + rename.
+
+    edit(stage): optional last authoring step, done on a stage opened on the temporary file
+    (for opinions whose relative asset paths must resolve next to the target, e.g. value
+    clips); `layer` itself is left as it was."""
     target = Path(path).resolve()
     target.parent.mkdir(parents=True, exist_ok=True)
     # Keep the real extension last: USD picks the file format (usda/usdc) from it.
     temporary = target.with_name(f".{target.stem}.tmp{os.getpid()}{target.suffix}")
     try:
-        if not layer.Export(str(temporary)):
-            raise OSError(f"USD could not write {temporary}")
+        if edit is None:
+            if not layer.Export(str(temporary)):
+                raise OSError(f"USD could not write {temporary}")
+        else:
+            staged = Sdf.Layer.CreateNew(str(temporary))
+            if staged is None:
+                raise OSError(f"USD could not create {temporary}")
+            staged.TransferContent(layer)
+            edit(Usd.Stage.Open(staged))
+            if not staged.Save():
+                raise OSError(f"USD could not write {temporary}")
+            del staged
         os.replace(temporary, target)
     finally:
         if temporary.exists():

@@ -22,6 +22,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdVol
 from . import _vt
 from ._common import UsdInputError, as_finite, extents_per_frame, over_root, vertex_normals
 from ._layers import new_layer, new_stage, relative_asset_path, save_layer_atomically
+from .clips import CLIP_FOLDER, remove_stale_clips, write_clips
 from .layout import ANIMATION, BODY_MESH, GARMENT, ROOT_NAME, SPLAT_PRIM
 from .splats import splat_extent
 
@@ -83,6 +84,7 @@ def write_bake(
     body_vertices=None,
     start_time_code: float = 0.0,
     provenance: Mapping | None = None,
+    clip_frames: int = 0,
 ) -> tuple[Path, Path]:
     """Write bake_dir/cache.usdc and bake_dir/shot.usda; returns (cache, shot).
 
@@ -92,9 +94,15 @@ def write_bake(
     splats: {"garment": SplatFrames, "body": SplatFrames} per-frame Gaussians.
     body_joint_local_transforms (N,J,4,4): the motion's skeleton animation (rig bodies);
     body_vertices (N,Vb,3): the motion's body mesh (per-frame-mesh bodies).
+    clip_frames: 0 writes every time sample into cache.usdc; > 0, for a shot longer than
+    that, moves the samples into value clips of clip_frames frames each
+    (bake_dir/clips/cache.NNNN.usdc + manifest.usda, see clips.py) and leaves cache.usdc as
+    the clips' anchor. The shot resolves the same values either way.
     """
     bake_dir = Path(bake_dir)
     asset_path = Path(asset_path).resolve()
+    if not isinstance(clip_frames, int | np.integer) or clip_frames < 0:
+        raise UsdInputError(f"clip_frames: must be an int >= 0, got {clip_frames!r}")
     points = as_finite("garment_points", garment_points, np.float32, (3,), ndim=3)
     frame_count, vertex_count = points.shape[:2]
     if frame_count == 0:
@@ -181,7 +189,11 @@ def write_bake(
                 raise UsdInputError(f"body_joint_local_transforms at {time_code}: not decomposable into T/R/S")
         _author_skinned_extents_for_motion(layer, asset_path, time_codes)
 
-    save_layer_atomically(layer, cache_path)
+    if clip_frames and frame_count > clip_frames:
+        write_clips(layer, cache_path, time_codes, int(clip_frames), fps=fps, provenance=provenance)
+    else:
+        remove_stale_clips(bake_dir / CLIP_FOLDER)
+        save_layer_atomically(layer, cache_path)
     shot = new_layer(ROOT_NAME, provenance, fps, frame_range, file_format="usda")
     shot.subLayerPaths = [relative_asset_path(shot_path, cache_path), relative_asset_path(shot_path, asset_path)]
     save_layer_atomically(shot, shot_path)
@@ -210,3 +222,23 @@ def read_baked_garment(stage_or_path) -> BakedGarment:
         return np.stack([np.asarray(attribute.Get(float(t)), np.float32) for t in times])
 
     return BakedGarment(times, stack(mesh.GetPointsAttr()), stack(mesh.GetNormalsAttr()), stack(mesh.GetVelocitiesAttr()))
+
+
+def read_baked_splats(stage_or_path) -> dict[str, tuple[np.ndarray, SplatFrames]]:
+    """{"body"/"garment": (time codes (N,), SplatFrames)} for the splat prims whose positions
+    are time-sampled in a shot (or cache): composed values, value clips included."""
+    from ._vt import quatf_to_numpy
+    from .readers import open_stage, time_codes_of
+
+    stage = open_stage(stage_or_path)
+    found = {}
+    for name, prim_path in SPLAT_PRIM.items():
+        field = UsdVol.ParticleField3DGaussianSplat(stage.GetPrimAtPath(prim_path))
+        if not field or field.GetPositionsAttr().GetNumTimeSamples() == 0:
+            continue
+        times = time_codes_of(field.GetPositionsAttr())
+        found[name] = (times, SplatFrames(
+            positions=np.stack([np.asarray(field.GetPositionsAttr().Get(float(t)), np.float32) for t in times]),
+            orientations=np.stack([quatf_to_numpy(field.GetOrientationsAttr().Get(float(t))) for t in times]),
+            scales=np.stack([np.asarray(field.GetScalesAttr().Get(float(t)), np.float32) for t in times])))
+    return found

@@ -1,5 +1,5 @@
 """Validation of every layer we write: all registered pxr.UsdValidation validators, plus
-the checks those miss (skin primvar sizes, extents, time-sample coverage, NaN).
+the checks those miss (skin primvar sizes, extents, splat arrays, time-sample coverage, NaN).
 
     issues = validate("out/demo/asset.usda")          # list[ValidationIssue]
     errors = [i for i in issues if i.is_error]
@@ -10,8 +10,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, UsdVol
 
+from ._common import _min_max_over_points
 from .readers import open_stage
 
 ERROR = "error"
@@ -38,6 +39,20 @@ class UsdValidationFailed(AssertionError):
     def __init__(self, target: str, errors: list[ValidationIssue]):
         self.errors = errors
         super().__init__(f"{target}: {len(errors)} validation error(s):\n" + "\n".join(map(str, errors)))
+
+
+def _all_prims(stage: Usd.Stage):
+    """Every prim, `over`s included: a cache or clip layer validated on its own holds only
+    `over`s, which Usd.Stage.Traverse's default predicate (defined prims) would skip."""
+    return stage.Traverse(Usd.PrimAllPrimsPredicate)
+
+
+def _looks_like(prim: Usd.Prim, schema, attribute_names: tuple[str, ...]) -> bool:
+    """prim is a `schema`, or a typeless `over` (a layer validated alone, whose types come from
+    the layers it is composed over) that authors all of `attribute_names`."""
+    if prim.IsA(schema):
+        return True
+    return not prim.GetTypeName() and all(prim.HasAttribute(name) for name in attribute_names)
 
 
 def _usd_validation(stage: Usd.Stage) -> list[ValidationIssue]:
@@ -99,24 +114,113 @@ def _check_skinning(stage: Usd.Stage) -> list[ValidationIssue]:
 def _check_extents(stage: Usd.Stage) -> list[ValidationIssue]:
     issues = []
     check = "avatarbake:extent"
-    for prim in stage.Traverse():
+    for prim in _all_prims(stage):
         if not prim.IsA(UsdGeom.Boundable):
-            continue
+            if prim.GetTypeName() or not any(prim.HasAttribute(name) for name in ("points", "positions")):
+                continue  # not geometry; a typeless over with points/positions still needs an extent
         extent = UsdGeom.Boundable(prim).GetExtentAttr()
         site = (str(prim.GetPath()),)
-        if not extent.HasAuthoredValue():
-            if prim.IsDefined():  # an `over` in a cache layer need not repeat the extent
-                issues.append(ValidationIssue(ERROR, check, "boundable without an authored extent", site))
-            continue
-        # Animated geometry needs an extent sampled wherever the geometry is.
+        has_extent = bool(extent) and extent.HasAuthoredValue()
+        if not has_extent and prim.IsDefined():  # an `over` in a cache layer need not repeat a static extent
+            issues.append(ValidationIssue(ERROR, check, "boundable without an authored extent", site))
+        extent_times = set(extent.GetTimeSamples()) if has_extent else set()
+        # Animated geometry needs an extent sampled wherever the geometry is (an `over` too).
         geometry_names = ("points", "positions")
         for name in geometry_names:
             geometry = prim.GetAttribute(name)
             if geometry and geometry.GetNumTimeSamples() > 0:
-                missing = set(geometry.GetTimeSamples()) - set(extent.GetTimeSamples())
+                missing = set(geometry.GetTimeSamples()) - extent_times
                 if missing:
                     issues.append(ValidationIssue(
                         ERROR, check, f"{name} is time-sampled but extent lacks {len(missing)} of its samples", site))
+    return issues
+
+
+EXTENT_TOLERANCE = 1e-5  # metres: float32 rounding of boxes computed from the same points
+
+
+def _check_extent_contains(stage: Usd.Stage) -> list[ValidationIssue]:
+    """Each time sample of `points`/`positions` lies inside the extent at that time (a stale
+    or misplaced extent culls animated geometry in renderers)."""
+    issues = []
+    check = "avatarbake:extent"
+    for prim in _all_prims(stage):
+        if not prim.IsA(UsdGeom.Boundable) and prim.GetTypeName():
+            continue
+        extent = prim.GetAttribute(UsdGeom.Tokens.extent)
+        for name in ("points", "positions"):
+            geometry = prim.GetAttribute(name)
+            if not geometry or not extent or geometry.GetNumTimeSamples() == 0 or extent.GetNumTimeSamples() == 0:
+                continue
+            outside = []
+            for time in geometry.GetTimeSamples():
+                values, box = geometry.Get(time), extent.Get(time)
+                if values is None or box is None or len(values) == 0:
+                    continue
+                # A float32 view of the Vt array (no conversion) and the halving min/max reduction.
+                low, high = _min_max_over_points(np.asarray(values))
+                box = np.asarray(box, np.float64)
+                if (low < box[0] - EXTENT_TOLERANCE).any() or (high > box[1] + EXTENT_TOLERANCE).any():
+                    outside.append(time)
+            if outside:
+                issues.append(ValidationIssue(
+                    ERROR, check, f"{name} outside the extent at {len(outside)} time sample(s), first at {outside[0]}",
+                    (str(prim.GetPath()),)))
+    return issues
+
+
+def _check_splats(stage: Usd.Stage) -> list[ValidationIssue]:
+    """ParticleField3DGaussianSplat prims: positions, orientations and scales sampled at the
+    same times (a reader interpolating one without the others would tear Gaussians apart);
+    at every sample (and the default) one orientation and one scale per position, as many as
+    the opacities and SH coefficient groups the asset defines; unit quaternions; scales > 0
+    (linear standard deviations, not log)."""
+    issues = []
+    check = "avatarbake:splats"
+    for prim in _all_prims(stage):
+        if not _looks_like(prim, UsdVol.ParticleField3DGaussianSplat, ("positions", "orientations", "scales")):
+            continue
+        field = UsdVol.ParticleField3DGaussianSplat(prim)
+        site = (str(prim.GetPath()),)
+        attributes = {"positions": field.GetPositionsAttr(), "orientations": field.GetOrientationsAttr(),
+                      "scales": field.GetScalesAttr()}
+        sample_times = {name: attribute.GetTimeSamples() for name, attribute in attributes.items()}
+        union = sorted(set().union(*sample_times.values()))
+        if union:
+            for name, times in sample_times.items():
+                if len(times) != len(union):
+                    issues.append(ValidationIssue(
+                        ERROR, check, f"{name} lacks {len(union) - len(times)} of the splats' {len(union)} time samples", site))
+        expected = {}
+        opacities = field.GetOpacitiesAttr().Get()
+        if opacities is not None:
+            expected["opacities"] = len(opacities)
+        degree = field.GetRadianceSphericalHarmonicsDegreeAttr().Get()
+        coefficients = field.GetRadianceSphericalHarmonicsCoefficientsAttr().Get()
+        if coefficients is not None and degree is not None:
+            expected["SH coefficient groups"] = len(coefficients) / (int(degree) + 1) ** 2
+        problems: dict[str, list] = {}
+        for time in [Usd.TimeCode.Default()] + [Usd.TimeCode(t) for t in union]:
+            values = {name: attribute.Get(time) for name, attribute in attributes.items()}
+            if values["positions"] is None:
+                continue
+            where = "default" if time.IsDefault() else time.GetValue()
+            count = len(values["positions"])
+            for name in ("orientations", "scales"):
+                if values[name] is not None and len(values[name]) != count:
+                    problems.setdefault(f"{len(values[name])} {name} for {count} positions", []).append(where)
+            for name, number in expected.items():
+                if number != count:
+                    problems.setdefault(f"{count} positions for {number:g} {name}", []).append(where)
+            if values["orientations"] is not None and len(values["orientations"]):
+                quats = np.asarray(values["orientations"]).reshape(-1, 4)
+                squared = np.einsum("nk,nk->n", quats, quats)
+                if np.abs(squared - 1.0).max() > 2e-3:  # |q| within 1e-3 of 1
+                    problems.setdefault("orientations are not unit quaternions", []).append(where)
+            if values["scales"] is not None and len(values["scales"]) and np.asarray(values["scales"]).min() <= 0:
+                problems.setdefault("scales <= 0 (scales are linear standard deviations)", []).append(where)
+        for message, times in problems.items():
+            issues.append(ValidationIssue(ERROR, check, f"{message} (at {len(times)} time(s), first {times[0]})", site))
     return issues
 
 
@@ -128,7 +232,7 @@ def _check_time_coverage(stage: Usd.Stage, shot_range: tuple[float, float] | Non
         shot_range = (stage.GetStartTimeCode(), stage.GetEndTimeCode())
     start, end = shot_range
     issues = []
-    for prim in stage.Traverse():
+    for prim in _all_prims(stage):
         for attribute in prim.GetAttributes():
             count = attribute.GetNumTimeSamples()
             if count == 0:
@@ -162,7 +266,7 @@ def _non_finite_count(value) -> int:
 def _check_finite(stage: Usd.Stage) -> list[ValidationIssue]:
     issues = []
     check = "avatarbake:finite"
-    for prim in stage.Traverse():
+    for prim in _all_prims(stage):
         for attribute in prim.GetAttributes():
             bad = _non_finite_count(attribute.Get()) if attribute.HasAuthoredValue() else 0
             samples = attribute.GetTimeSamples()
@@ -183,6 +287,8 @@ def validate(stage_or_path, *, shot_range: tuple[float, float] | None = None) ->
         _usd_validation(stage)
         + _check_skinning(stage)
         + _check_extents(stage)
+        + _check_extent_contains(stage)
+        + _check_splats(stage)
         + _check_time_coverage(stage, shot_range)
         + _check_finite(stage)
     )

@@ -4,7 +4,10 @@ its own USD importer; the depsgraph-evaluated meshes must equal what we wrote:
 
 - the garment at several frames = the baked `points` samples (and the asset's static points);
 - the skinned body = UsdSkel's own skinning (UsdSkel.Cache / SkinningQuery.ComputeSkinnedPoints)
-  of the same composed stage, at the same time codes.
+  of the same composed stage, at the same time codes;
+- the same bake written as value clips (`clip_frames`) reads in Blender exactly as the single
+  cache file does. The shot also carries time-sampled splats, which Blender's USD 25.02 does
+  not import (no ParticleField3DGaussianSplat type) and which must not disturb the import.
 
 Conventions checked on the way (docs/dcc.md): Blender frame f = USD time code f (no offset, no
 fps scaling); the importer converts Y-up to Z-up by giving the root prim's object a +90 degree
@@ -35,7 +38,8 @@ TOLERANCE = 1e-5  # metres
 ASSET_FRAMES = 10  # body animation of the asset: time codes 0..9
 SHOT_START, SHOT_FRAMES = 1001, 8  # the bake: time codes 1001..1008
 ASSET_CHECK_FRAMES = [0, 3, 6.5, 9]
-SHOT_CHECK_FRAMES = [1001, 1002, 1004.5, 1005, 1008]
+SHOT_CHECK_FRAMES = [1001, 1002, 1004.5, 1005, 1007, 1008]
+SHOT_CLIP_FRAMES = 3  # the value-clipped variant of the shot: seams at 1004 and 1007
 GARMENT_PRIM, BODY_PRIM, SKELETON_PRIM = str(layout.GARMENT), str(layout.BODY_MESH), str(layout.SKELETON)
 
 # USD (Y up) from Blender world (Z up): the importer's root rotation is +90 deg about X,
@@ -114,14 +118,31 @@ def dcc_files(tmp_path_factory, cylinder_rig, grid_garment):
         fps=FPS, provenance=PROVENANCE, frame_range=(0.0, ASSET_FRAMES - 1.0),
     )
     garment_points = garment_motion(grid_garment["rest_points"], SHOT_FRAMES)
-    _, shot = usd_io.write_bake(
-        folder / "bake" / "flutter", asset_path=asset, fps=FPS, garment_points=garment_points,
+    bake = dict(
+        asset_path=asset, fps=FPS, garment_points=garment_points, splats=splat_motion({"body": 12, "garment": 8}),
         body_joint_local_transforms=joint_motion(bind_local, SHOT_FRAMES, 0.35, 1.0),
         start_time_code=float(SHOT_START), provenance=dict(PROVENANCE, motion="flutter"),
     )
-    assert_no_validation_errors(asset)
-    assert_no_validation_errors(shot)
-    return dict(asset=asset, shot=shot, garment_points=garment_points)
+    _, shot = usd_io.write_bake(folder / "bake" / "flutter", **bake)
+    # The same bake as value clips (time codes 1001-1004, 1004-1007, 1007-1008).
+    _, shot_clips = usd_io.write_bake(folder / "bake" / "flutter_clips", clip_frames=SHOT_CLIP_FRAMES, **bake)
+    assert len(list((shot_clips.parent / usd_io.CLIP_FOLDER).glob("cache.*.usdc"))) == 3
+    for path in (asset, shot, shot_clips):
+        assert_no_validation_errors(path)
+    return dict(asset=asset, shot=shot, shot_clips=shot_clips, garment_points=garment_points)
+
+
+def splat_motion(counts: dict[str, int]) -> dict[str, usd_io.SplatFrames]:
+    """Time-sampled splats (Blender does not import splats; they must not disturb the import)."""
+    rng = np.random.default_rng(5)
+    frames = {}
+    for name, count in counts.items():
+        base = rng.uniform(-0.3, 0.3, (count, 3))
+        frames[name] = usd_io.SplatFrames(
+            positions=np.stack([base + 0.01 * i for i in range(SHOT_FRAMES)]).astype(np.float32),
+            orientations=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (SHOT_FRAMES, count, 1)),
+            scales=np.full((SHOT_FRAMES, count, 3), 0.01, np.float32))
+    return frames
 
 
 def run_blender(usd_path: Path, out: Path, frames: list[float], plugin_path: bool, fps: float | None = None) -> dict:
@@ -163,6 +184,7 @@ def blender(dcc_files, tmp_path_factory):
         # Frame f = time code f either way.
         "asset": run_blender(dcc_files["asset"], folder / "asset", ASSET_CHECK_FRAMES, plugin_path=False),
         "shot": run_blender(dcc_files["shot"], folder / "shot", SHOT_CHECK_FRAMES, plugin_path=True, fps=FPS),
+        "shot_clips": run_blender(dcc_files["shot_clips"], folder / "shot_clips", SHOT_CHECK_FRAMES, plugin_path=True, fps=FPS),
     }
 
 
@@ -199,7 +221,7 @@ def composed_points(stage_path: Path, prim: str, time_codes, attribute: str = "p
     return np.stack([np.asarray(attribute.Get(Usd.TimeCode(float(t))), np.float64) for t in time_codes])
 
 
-@pytest.mark.parametrize("which", ["asset", "shot"])
+@pytest.mark.parametrize("which", ["asset", "shot", "shot_clips"])
 def test_blender_keeps_hierarchy_topology_axes_and_frame_range(blender, dcc_files, which):
     report = blender[which]
     objects = report["objects"]
@@ -216,14 +238,15 @@ def test_blender_keeps_hierarchy_topology_axes_and_frame_range(blender, dcc_file
     # Same vertex count, order and triangles as authored: compare by index.
     np.testing.assert_array_equal(report["faces"][GARMENT_PRIM], garment.faces)
     np.testing.assert_array_equal(report["faces"][BODY_PRIM], body.faces)
-    if which == "shot":  # time-sampled points come in through a Mesh Sequence Cache modifier
+    if which != "asset":  # time-sampled points come in through a Mesh Sequence Cache modifier
         assert objects[GARMENT_PRIM]["modifiers"] == ["MESH_SEQUENCE_CACHE"]
 
 
-def test_blender_garment_equals_baked_points(blender, dcc_files):
-    report = blender["shot"]
+@pytest.mark.parametrize("which", ["shot", "shot_clips"])
+def test_blender_garment_equals_baked_points(blender, dcc_files, which):
+    report = blender[which]
     frames = np.array(report["frames"])
-    expected = composed_points(dcc_files["shot"], GARMENT_PRIM, frames)
+    expected = composed_points(dcc_files[which], GARMENT_PRIM, frames)
     whole = frames == np.round(frames)
     baked = dcc_files["garment_points"][frames[whole].astype(int) - SHOT_START].astype(np.float64)
     np.testing.assert_array_equal(expected[whole], baked)  # Blender frame f is compared with time code f
@@ -234,11 +257,12 @@ def test_blender_garment_equals_baked_points(blender, dcc_files):
     assert steps.min() > 100 * TOLERANCE  # an off-by-one frame mapping would fail
 
 
-def test_blender_garment_velocities_equal_baked(blender, dcc_files):
+@pytest.mark.parametrize("which", ["shot", "shot_clips"])
+def test_blender_garment_velocities_equal_baked(blender, dcc_files, which):
     """The baked velocities (m/s) reach Blender's 'velocity' attribute (motion blur) unscaled."""
-    report = blender["shot"]
+    report = blender[which]
     assert GARMENT_PRIM in report["velocity"], "Blender did not import the garment's velocities"
-    expected = composed_points(dcc_files["shot"], GARMENT_PRIM, report["frames"], attribute="velocities")
+    expected = composed_points(dcc_files[which], GARMENT_PRIM, report["frames"], attribute="velocities")
     error = np.abs(to_usd_space(report["velocity"][GARMENT_PRIM]) - expected).max()
     assert error <= TOLERANCE, f"garment velocities: Blender vs baked differ by {error:.3g} m/s"
 
@@ -250,7 +274,7 @@ def test_blender_static_garment_of_asset(blender, dcc_files):
     assert error <= TOLERANCE, f"garment (asset): Blender vs USD points differ by {error:.3g} m"
 
 
-@pytest.mark.parametrize("which", ["asset", "shot"])
+@pytest.mark.parametrize("which", ["asset", "shot", "shot_clips"])
 def test_blender_skinned_body_equals_usdskel(blender, dcc_files, which):
     report = blender[which]
     expected = usdskel_skinned_body(dcc_files[which], report["frames"])
@@ -259,3 +283,14 @@ def test_blender_skinned_body_equals_usdskel(blender, dcc_files, which):
     assert error <= TOLERANCE, f"body ({which}): Blender armature vs UsdSkel skinning differ by {error:.3g} m"
     rest = usd_io.read_body(dcc_files[which]).rest_vertices
     assert np.abs(expected - rest[None]).max() > 0.05  # the pose is far from the bind pose
+
+
+def test_blender_reads_value_clips_like_the_single_file(blender):
+    """Blender's own USD resolves the clipped shot to exactly what it reads from the single
+    cache file, garment and skinned body, at every checked frame (seams and a subframe too)."""
+    single, clipped = blender["shot"], blender["shot_clips"]
+    assert clipped["frames"] == single["frames"]
+    assert (clipped["frame_start"], clipped["frame_end"]) == (single["frame_start"], single["frame_end"])
+    for prim in (GARMENT_PRIM, BODY_PRIM):
+        np.testing.assert_array_equal(clipped["points"][prim], single["points"][prim])
+    np.testing.assert_array_equal(clipped["velocity"][GARMENT_PRIM], single["velocity"][GARMENT_PRIM])
