@@ -65,9 +65,16 @@ bench: setup
 	$(BIN)/python bench/bench_raster.py --device cpu --write
 	$(BIN)/python bench/bench_farm.py
 
-# On a GPU machine (see README): simulation, dense-cube ratio, rasterizer, CPU/GPU agreement.
+# On a GPU machine (see README), all of it in one go: simulation (box and dense cube, kernel
+# profile, floor), the physics fit, our rasterizer and the peer (gswarp, needs torch), appearance
+# training on CUDA, CPU/GPU agreement; then the README's table. BENCH_RESULTS=DIR writes there.
+BENCH_RESULTS ?= bench/results
 bench-gpu:
-	PYTHONPATH=. python3 bench/bench_gpu.py --out bench/results
+	PYTHONPATH=.:$$PYTHONPATH python3 bench/bench_gpu.py --out $(BENCH_RESULTS)
+	PYTHONPATH=.:$$PYTHONPATH python3 bench/bench_peer_raster.py --out $(BENCH_RESULTS)
+	BENCH_RESULTS=$(BENCH_RESULTS) PYTHONPATH=.:$$PYTHONPATH python3 bench/bench_appearance.py --device cuda:0 --ablation
+	PYTHONPATH=.:$$PYTHONPATH python3 bench/bench_stress.py --device cuda:0 --scale full --out $(BENCH_RESULTS)
+	python3 bench/perf_table.py
 
 capture: setup blender-venv
 	$(BIN)/avatarbake -p examples/synth build synth

@@ -116,6 +116,48 @@ def floor_estimate(scene, r, dx, substeps, bandwidth):
     }
 
 
+def kernel_profile(scene, dx, substeps, device, config):
+    """Per-kernel device time of the second simulated frame (eager launches, no graph)."""
+    import warp as wp
+
+    simulate(scene, dx, substeps, device, 1, config=config)  # compile + warm
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    r = simulate(scene, dx, substeps, device, 2, config=config)
+    results = wp.timing_end()
+    by_name = {}
+    for t in results:
+        name = t.name.split("(")[0].replace("forward kernel ", "")
+        total, count = by_name.get(name, (0.0, 0))
+        by_name[name] = (total + t.elapsed, count + 1)
+    frames = 2
+    top = sorted(({"kernel": k, "ms_per_frame": round(v[0] / frames, 3), "launches_per_frame": v[1] / frames,
+                   "us_per_launch": round(1e3 * v[0] / max(v[1], 1), 2)} for k, v in by_name.items()),
+                 key=lambda e: -e["ms_per_frame"])
+    return {"frames": frames, "kernel_ms_per_frame": round(sum(v[0] for v in by_name.values()) / frames, 3),
+            "eager_sim_ms_per_frame": round(1e3 * float(np.mean(r.timing["frame_s"])), 3), "top": top}
+
+
+def fit_bench(scene, dx, substeps, device, n_frames, iterations):
+    """Wall time of fit_garment_physics on n_frames of tracked meshes made by our solver at 2x E."""
+    from solver.fit import fit_garment_physics
+    from solver.mpm import GarmentMaterial, simulate_garment
+
+    base = GarmentMaterial()
+    truth = base.replace(youngs_modulus=2.0 * base.youngs_modulus)
+    frames = scene["body_frames"][:n_frames]
+    tracked = simulate_garment(scene["vertices"], scene["faces"], scene["attachment"], scene["body_faces"], frames,
+                               scene["fps"], [truth], dx, substeps, device=device).positions[0]
+    t0 = time.perf_counter()
+    result = fit_garment_physics(scene["vertices"], scene["faces"], scene["attachment"], scene["body_faces"], frames,
+                                 scene["fps"], tracked, base, dx=dx, substeps=substeps, device=device,
+                                 iterations=iterations, fit_alpha=False)
+    wall = time.perf_counter() - t0
+    return {"wall_s": round(wall, 2), "frames": int(n_frames), "iterations": int(result.fit.iterations),
+            "simulations": int(result.fit.evaluations), "batched_launches": int(result.fit.batches), "substeps": int(result.substeps), "true_youngs_modulus": truth.youngs_modulus,
+            "fitted_youngs_modulus": result.material.youngs_modulus,
+            "relative_error": abs(result.material.youngs_modulus / truth.youngs_modulus - 1.0)}
+
+
 def driver_version(device):
     try:
         out = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
@@ -158,7 +200,8 @@ def main():
     ap.add_argument("--frames", type=int, default=8, help="simulated frames (the first --warmup are not timed)")
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
-    ap.add_argument("--skip", default="", help="comma list of parts to skip: dense,raster,agreement")
+    ap.add_argument("--skip", default="", help="comma list of parts to skip: dense,profile,fit,raster,agreement")
+    ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
 
@@ -230,6 +273,23 @@ def main():
         rec["dense_sim_ms_per_frame"] = dense["sim_ms_per_frame"]
         rec["dense_over_box"] = round(dense["sim_ms_per_frame"] / max(box["sim_ms_per_frame"], 1e-9), 2)
         print("dense", json.dumps(dense), flush=True)
+
+    # 3b. where a substep's time goes: one frame without graphs, per-kernel device time
+    if "profile" not in skip and dev.is_cuda:
+        from solver.mpm import SolverConfig
+
+        prof = kernel_profile(dress, dx, substeps, dev, SolverConfig(cuda_graphs=False))
+        rec["kernel_profile"] = prof
+        print("profile", json.dumps(prof["top"][:12]), flush=True)
+
+    # 3c. the physics fit of this garment (issue 6 item 7, issue 10 item 2): fitting stage's
+    # solver.fit.fit_garment_physics on --fit-frames frames whose "tracked" meshes come from
+    # our own solver at a known E (the self-check set-up), wall time from start to result.
+    if "fit" not in skip:
+        rec["fit"] = fit_bench(dress, dx, substeps, dev, 4 if args.tiny else args.fit_frames,
+                               iterations=2 if args.tiny else 8)
+        rec["fit_wall_s"] = rec["fit"]["wall_s"]
+        print("fit", json.dumps(rec["fit"]), flush=True)
 
     # 4. rasterizer (bench/bench_raster.py's scene): 100k Gaussians at 1920x1080
     if "raster" not in skip:
