@@ -28,11 +28,13 @@ class SynthParams:
     image_size: int = field(default=128, metadata={"check": positive})
     render_samples: int = field(default=16, metadata={"check": positive})
     settle_frames: int = field(default=10, metadata={"help": "frames the garment drapes on the still body before frame 0"})
-    newton_substeps: int = field(default=20, metadata={"check": positive})
+    newton_substeps: int = field(default=30, metadata={"check": positive})
+    newton_max_speed: float = field(default=6.0, metadata={"check": positive, "help": "fastest cloth speed [m/s] VBD's contact set-up must allow (a spin's hem reaches ~5 m/s)"})
     newton_iterations: int = field(default=10, metadata={"check": positive})
     device: str = "cpu"
     stretch_stiffness: float = field(default=2.0e3, metadata={"help": "Newton membrane stiffness [N/m] (ground truth)"})
     density: float = field(default=0.2, metadata={"help": "Newton per-area density [kg/m^2] (ground truth)"})
+    body_meshes: bool = field(default=False, metadata={"help": "also write the posed body as body/<frame>.ply (the rig is always written; meshes ~10x the size)"})
 
 
 def generate_capture(p: SynthParams, folder, progress=None) -> dict:
@@ -60,7 +62,7 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
         result = simulate_ground_truth(
             scene.body_frames[window], body.faces, garment.vertices, garment.faces, att.vertex_ids,
             att.body_faces, att.barycentric, p.fps, material=material, substeps=p.newton_substeps,
-            device=p.device, progress=report, iterations=p.newton_iterations,
+            device=p.device, progress=report, iterations=p.newton_iterations, max_speed=p.newton_max_speed,
             settle_frames=p.settle_frames, seed=p.seed)
         frames[window] = result.positions
         records[clip.name] = result.record()
@@ -83,6 +85,7 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
         write_capture(folder, fps=p.fps, cameras=cameras, clips=scene.clips, garment_frames=frames,
                       garment_faces=garment.faces, garment_uv=garment.uv, attachment=att, images=images,
                       masks=masks, body_rig=scene.rig(), faces_in_every_frame=False,
+                      body_frames=scene.body_frames.astype(np.float32) if p.body_meshes else None, body_faces=body.faces,
                       generator={"tool": "avatarbake synth", "seed": p.seed, "garment": p.garment},
                       extra_files={"truth/groundtruth.json": json.dumps(truth, indent=2, default=str)})
         truth["render_seconds"] = render.get("total_s") if isinstance(render, dict) else None
@@ -92,7 +95,7 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
 @register
 class Synth(Stage):
     name = "synth"
-    version = 1
+    version = 2
     Params = SynthParams
     outputs = ("capture/capture.json",)
     description = "generate a capture: mannequin + garment, Newton VBD ground truth, Blender Cycles images"

@@ -189,12 +189,17 @@ def _scatter_kinematic(
 
 
 def _cull_body(body_frames, body_faces, garment_rest, attach_tri, distance):
-    """Keep the body faces with a vertex within ``distance`` of the garment in frame 0 (and the
-    attachment triangles); compact the vertices. Returns (frames, faces, attach_tri)."""
-    from scipy.spatial import cKDTree
+    """Keep the body faces with a vertex that comes within ``distance`` of the garment's frame-0
+    bounding box in any frame (and the attachment triangles); compact the vertices. Returns
+    (frames, faces, attach_tri).
 
-    d, _ = cKDTree(garment_rest).query(body_frames[0], k=1)
-    near_v = d <= distance
+    The box, not the garment's vertices: a flared skirt's legs sit well inside it but far from
+    every cloth vertex, and a cull by vertex distance dropped them (the cloth then fell into the
+    legs, 4-6 cm deep, in the first generated capture)."""
+    lo = garment_rest.min(axis=0) - distance
+    hi = garment_rest.max(axis=0) + distance
+    inside = np.all((body_frames >= lo) & (body_frames <= hi), axis=2)  # (N, Vb)
+    near_v = inside.any(axis=0)
     keep = near_v[body_faces].any(axis=1)
     keep[attach_tri] = True
     if keep.all():

@@ -137,3 +137,21 @@ def test_settle_frames_drape_before_frame_zero():
     assert r.solver["settle_frames"] == 2 and r.timings["frames_simulated"] == 3
     # two frames (0.08 s) of free fall happened before frame 0 was recorded
     assert gv[:, 1].mean() - r.positions[0, :, 1].mean() > 0.8 * 0.5 * 9.81 * 0.08**2
+
+
+def test_body_inside_the_flare_is_kept_for_contact():
+    # Legs inside a flared skirt are far from every cloth vertex but inside the cloth's box: the
+    # cull must keep them (dropping them let the first generated capture's hem sink into the legs).
+    from stages.capture.groundtruth_newton import _cull_body
+
+    gv, gf, _ = cone_skirt(0.1, 0.45, 1.0, 0.5, n_rings=5, n_around=16)
+    leg, leg_f, _ = uv_sphere(0.05, (0.0, 0.6, 0.0), n_lat=4, n_lon=6)
+    far, far_f, _ = uv_sphere(0.05, (3.0, 0.6, 0.0), n_lat=4, n_lon=6)
+    bv = np.concatenate([leg, far])
+    bf = np.concatenate([leg_f, far_f + len(leg)])
+    from scipy.spatial import cKDTree
+
+    assert cKDTree(gv).query(leg)[0].min() > 0.15  # every leg vertex is > 15 cm from the cloth
+    frames, faces, _ = _cull_body(bv[None], bf, gv, np.zeros(0, np.int64), 0.15)
+    assert len(faces) == len(leg_f)  # the leg stays, the far sphere goes
+    np.testing.assert_allclose(np.sort(frames[0], axis=0), np.sort(leg, axis=0))
