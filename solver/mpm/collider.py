@@ -189,9 +189,9 @@ class BodySamples:
 
     Merging depends only on the topology (vertex ids + barycentrics), and the lattice level of a
     face is taken over all frames, so the set is fixed for the run; per frame only the samples
-    near the garment are selected (an index list on the device, `active`). On CUDA the splat is
-    launched over the whole set with the count on the device, so the captured graph stays valid
-    from frame to frame.
+    near the garment are selected on the device (frame_device.FrameDevice.select: an index list,
+    `active`, and its count, `n_active`). On CUDA the splat is launched over the whole set with
+    the count on the device, so the captured graph stays valid from frame to frame.
     """
 
     def __init__(self, body_faces: np.ndarray, body_frames: np.ndarray, dx: float, device, spacing: float = 0.5):
@@ -208,7 +208,6 @@ class BodySamples:
         self.group_faces = wp.array(gfaces, dtype=int, device=device)
         self.active = wp.zeros(max(self.size, 1), dtype=int, device=device)
         self.n_active = wp.zeros(1, dtype=int, device=device)
-        self._active_host = np.zeros(max(self.size, 1), dtype=np.int32)
 
     @staticmethod
     def fits(body_faces: np.ndarray, body_frames: np.ndarray, dx: float, spacing: float = 0.5) -> bool:
@@ -218,15 +217,9 @@ class BodySamples:
         return int(((levels + 1) * (levels + 2) // 2).sum()) <= MAX_CACHED_SAMPLES
 
     def positions(self, body_x: np.ndarray) -> np.ndarray:
+        """(S, 3) host positions of the samples on body vertices body_x (checks and tests; the
+        per-frame selection runs on the device: frame_device.FrameDevice.select)."""
         return np.einsum("gi,gij->gj", self.bary, body_x[self.vid])
-
-    def select(self, keep: np.ndarray) -> int:
-        """Make the samples where keep is true the active ones; returns their count."""
-        idx = np.nonzero(keep)[0].astype(np.int32)
-        self._active_host[: idx.size] = idx
-        self.active.assign(self._active_host)
-        self.n_active.assign(np.array([idx.size], dtype=np.int32))
-        return int(idx.size)
 
 
 # --------------------------------------------------------------------------- kernels
@@ -237,6 +230,60 @@ def advance_body(body_x: wp.array(dtype=wp.vec3), body_v: wp.array(dtype=wp.vec3
     """Body positions move linearly inside a frame: x += dt v, v = frame difference * fps."""
     i = wp.tid()
     body_x[i] = body_x[i] + dt * body_v[i]
+
+
+@wp.func
+def splat_to_massed_nodes(
+    b: int,
+    local: wp.vec3,
+    dims: wp.vec3i,
+    grid_mass: wp.array(dtype=float),
+    mult: float,
+    vel: wp.vec3,
+    nrm: wp.vec3,
+    weight_sum: wp.array(dtype=float),
+    velocity_sum: wp.array(dtype=wp.vec3),
+    normal_sum: wp.array(dtype=wp.vec3),
+):
+    """Add w mult, w mult vel and w nrm (w: B-spline weight of the point at grid coordinate
+    `local`) to the stencil nodes of instance b's grid that hold garment mass."""
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                if n >= 0 and grid_mass[n] > 0.0:
+                    w = wts[0, i] * wts[1, j] * wts[2, k]
+                    wp.atomic_add(weight_sum, n, w * mult)
+                    wp.atomic_add(velocity_sum, n, (w * mult) * vel)
+                    wp.atomic_add(normal_sum, n, w * nrm)
+
+
+@wp.func
+def project_on_body(v: wp.vec3, normal_sum: wp.vec3, velocity_sum: wp.vec3, ws: float,
+                    body_friction: wp.array(dtype=float), instance: int) -> wp.vec3:
+    """Node velocity v after the body collider (splat sums with weight ws > 0): the approaching
+    normal part of v relative to the body removed, Coulomb friction on the tangential part; v
+    itself where the normals cancel (a thin body part seen from both sides: no push direction)."""
+    ln = wp.length(normal_sum)
+    if ln < 1.0e-6 * ws:
+        return v
+    nrm = normal_sum / ln
+    vc = velocity_sum / ws
+    v_rel = v - vc
+    vn = wp.dot(v_rel, nrm)
+    if vn < 0.0:
+        vt = v_rel - vn * nrm
+        lt = wp.length(vt)
+        mu = body_friction[instance]
+        if lt > -mu * vn:
+            vt = vt * (1.0 + mu * vn / lt)
+        else:
+            vt = wp.vec3(0.0)
+        v_rel = vt
+    return vc + v_rel
 
 
 @wp.kernel
@@ -276,19 +323,7 @@ def splat_body_samples(
     if ln < 1.0e-20:
         return  # zero-area body face: no direction to push along
     nrm = nrm / ln
-    local = (p - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0 and grid_mass[n] > 0.0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    wp.atomic_add(weight_sum, n, w)
-                    wp.atomic_add(velocity_sum, n, w * vel)
-                    wp.atomic_add(normal_sum, n, w * nrm)
+    splat_to_massed_nodes(b, (p - origin[b]) / dx, dims, grid_mass, 1.0, vel, nrm, weight_sum, velocity_sum, normal_sum)
 
 
 @wp.func
@@ -357,17 +392,7 @@ def splat_merged_samples(
         return
     nrm = wp.vec3(acc[0], acc[1], acc[2])
     vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0 and grid_mass[n] > 0.0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    wp.atomic_add(weight_sum, n, w * mult)
-                    wp.atomic_add(velocity_sum, n, (w * mult) * vel)
-                    wp.atomic_add(normal_sum, n, w * nrm)
+    splat_to_massed_nodes(b, local, dims, grid_mass, mult, vel, nrm, weight_sum, velocity_sum, normal_sum)
 
 
 @wp.kernel
@@ -384,24 +409,7 @@ def project_collider(
     ws = weight_sum[n]
     if ws <= 0.0:
         return
-    ns = normal_sum[n]
-    ln = wp.length(ns)
-    if ln < 1.0e-6 * ws:
-        return  # normals cancel (thin body part seen from both sides): no defined push direction
-    nrm = ns / ln
-    vc = velocity_sum[n] / ws
-    v_rel = grid_v[n] - vc
-    vn = wp.dot(v_rel, nrm)
-    if vn < 0.0:
-        vt = v_rel - vn * nrm
-        lt = wp.length(vt)
-        mu = body_friction[n // nodes_per_instance]
-        if lt > -mu * vn:
-            vt = vt * (1.0 + mu * vn / lt)
-        else:
-            vt = wp.vec3(0.0)
-        v_rel = vt
-    grid_v[n] = vc + v_rel
+    grid_v[n] = project_on_body(grid_v[n], normal_sum[n], velocity_sum[n], ws, body_friction, n // nodes_per_instance)
 
 
 @wp.kernel
@@ -484,6 +492,17 @@ def follow_attachment(
     v_out[p] = vel
 
 
+@wp.func
+def inside_depth(mesh: wp.uint64, p: wp.vec3, max_dist: float) -> float:
+    """Depth of p inside the body mesh (0 outside); winding number, robust to self-overlap."""
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist)
+    d = float(0.0)
+    if q.result and q.sign < 0.0:
+        cp = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        d = wp.length(cp - p)
+    return d
+
+
 @wp.kernel
 def penetration_depth(
     mesh: wp.uint64,
@@ -491,14 +510,9 @@ def penetration_depth(
     max_dist: float,
     depth: wp.array(dtype=float),
 ):
-    """Depth of each point inside the body mesh (0 outside); winding number, robust to self-overlap."""
+    """Depth of each point inside the body mesh (0 outside): inside_depth."""
     p = wp.tid()
-    q = wp.mesh_query_point_sign_winding_number(mesh, x[p], max_dist)
-    d = float(0.0)
-    if q.result and q.sign < 0.0:
-        cp = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-        d = wp.length(cp - x[p])
-    depth[p] = d
+    depth[p] = inside_depth(mesh, x[p], max_dist)
 
 
 def max_speed(v: np.ndarray) -> float:

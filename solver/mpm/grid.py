@@ -9,6 +9,8 @@ explicitly after an allocation or an interrupted step). Empty nodes exit after t
 
 import warp as wp
 
+from .collider import project_on_body
+
 
 @wp.kernel
 def clear_grid(
@@ -61,23 +63,7 @@ def update_nodes(
     if m > 1.0e-15:
         v = (grid_momentum[n] / m + dt * gravity) * wp.exp(-damping * dt)
     if ws > 0.0:
-        ns = col_normal[n]
-        ln = wp.length(ns)
-        if ln >= 1.0e-6 * ws:  # else the normals cancel (thin body part seen from both sides)
-            nrm = ns / ln
-            vc = col_velocity[n] / ws
-            v_rel = v - vc
-            vn = wp.dot(v_rel, nrm)
-            if vn < 0.0:
-                vt = v_rel - vn * nrm
-                lt = wp.length(vt)
-                mu = body_friction[n // nodes_per_instance]
-                if lt > -mu * vn:
-                    vt = vt * (1.0 + mu * vn / lt)
-                else:
-                    vt = wp.vec3(0.0)
-                v_rel = vt
-            v = vc + v_rel
+        v = project_on_body(v, col_normal[n], col_velocity[n], ws, body_friction, n // nodes_per_instance)
     if wa > 0.0:
         v = att_velocity[n] / wa
     grid_v[n] = v

@@ -10,6 +10,7 @@ import numpy as np
 import warp as wp
 
 from . import collider as col
+from .frame_device import FrameDevice
 from .model import Control, build_model, clone_state, initial_state
 from .solver import FAULT_CFL, FAULT_NONFINITE, FAULT_OUTSIDE_GRID, MPMSolver, SolverConfig
 
@@ -82,11 +83,20 @@ class BodyDepthProbe:
         wp.launch(col.penetration_depth, dim=len(x), inputs=[self.mesh.id, x, 1.0e6, out], device=self.device)
         return out.numpy()
 
+    def ensure_mesh(self):
+        """The BVH over the current `points` (written on the device by the caller): built once, then refit."""
+        if self.mesh is None:
+            self.mesh = wp.Mesh(points=self.points, indices=self.indices)
+        else:
+            self.mesh.refit()
 
-def push_out(model, state, body_x: np.ndarray, offset: float, device: str) -> int:
-    """Move state vertices that lie inside the body (winding number) just outside it."""
+
+def push_out(model, state, body_x: np.ndarray, offset: float, device: str, faces=None) -> int:
+    """Move state vertices that lie inside the body (winding number) just outside it.
+    faces: the closed body's faces (default: all of model.body_faces_np)."""
     pts = wp.array(body_x.astype(np.float32), dtype=wp.vec3, device=device)
-    idx = wp.array(model.body_faces_np.reshape(-1).astype(np.int32), dtype=int, device=device)
+    faces = model.body_faces_np if faces is None else faces
+    idx = wp.array(faces.reshape(-1).astype(np.int32), dtype=int, device=device)
     mesh = wp.Mesh(points=pts, indices=idx)
     out = wp.clone(state.x)
     moved = wp.zeros(1, dtype=int, device=device)
@@ -140,6 +150,7 @@ def simulate_garment(
     config: SolverConfig | None = None,
     check_depth: bool = True,
     resolve_initial_penetration: bool = False,
+    closed_body_faces: int | None = None,
 ) -> SimResult:
     """Simulate B = len(materials) instances of one garment over N body frames, one launch per kernel.
 
@@ -149,6 +160,10 @@ def simulate_garment(
     frame; raised per frame to satisfy the CFL and elastic bounds. progress(frame, n_frames).
     resolve_initial_penetration: before simulating, move start vertices found inside the body
     (frame 0) to the closest surface point + dx/2; the count is in timing["pushed_out_vertices"].
+    closed_body_faces: only the first this many body faces (the closed body) are used by the
+    depth probe and the start-up push-out (winding numbers need a closed mesh); the faces after
+    them (scene colliders appended by scene.append_colliders: a floor, a chair) only collide.
+    None = all faces.
     """
     t_start = time.perf_counter()
     frames = np.asarray(body_frames, dtype=np.float64)
@@ -165,8 +180,9 @@ def simulate_garment(
     x0 = rest if initial_vertices is None else initial_vertices
     s0 = initial_state(model, x0, initial_velocities)
     pushed = 0
-    if resolve_initial_penetration and model.n_body_faces:
-        pushed = push_out(model, s0, frames[0], 0.5 * dx, device)
+    closed_faces = model.body_faces_np if closed_body_faces is None else model.body_faces_np[:int(closed_body_faces)]
+    if resolve_initial_penetration and closed_faces.shape[0]:
+        pushed = push_out(model, s0, frames[0], 0.5 * dx, device, closed_faces)
         s0 = initial_state(model, s0.x.numpy().reshape(model.n_instances, model.n_verts, 3), initial_velocities)
     s1 = clone_state(s0)
     control = Control(
@@ -182,7 +198,7 @@ def simulate_garment(
         control.sample_face, control.sample_bary = samples.sample_face, samples.sample_bary
         control.group_start, control.group_faces = samples.group_start, samples.group_faces
         control.active, control.n_active, control.sample_capacity = samples.active, samples.n_active, samples.size
-    probe = BodyDepthProbe(model.body_faces_np, frames.shape[1], device) if check_depth else BodyDepthProbe(np.zeros((0, 3), np.int32), 0, device)
+    probe = BodyDepthProbe(closed_faces, frames.shape[1], device) if check_depth else BodyDepthProbe(np.zeros((0, 3), np.int32), 0, device)
     attached = np.zeros(model.n_verts, dtype=bool)
     attached[model.att_vertex_np] = True
 
@@ -210,62 +226,78 @@ def simulate_garment(
         np.zeros(0, dtype=bool)
     judged_edges = model.edges_np[free_edge]
 
-    def record(n, x_np, v_np, body_x):
-        pos[:, n] = x_np
-        vel[:, n] = v_np
-        d = probe.depths(body_x, s0.x).reshape(b, n_v) if check_depth else np.zeros((b, n_v))
-        d[:, attached] = 0.0
+    judged_rest = (np.stack([model.rest_edge_len[i][free_edge] for i in range(b)]) if judged_edges.shape[0]
+                   else np.zeros((b, 0)))
+    fd = FrameDevice(model, frames, device, probe, check_depth, attached, judged_edges, judged_rest)
+    cuda = fd.cuda
+    host_s = np.zeros(max(n_frames - 1, 0))
+
+    def record(n, st, x_np):
+        """Success checks of frame n from the device-reduced numbers (st: FrameDevice.checks_and_read)."""
+        d_all = None
         for i in range(b):
             why = []
-            if not np.all(np.isfinite(x_np[i])):
+            if st["nonfinite"][i]:
+                # failure path: the former host checks, so NaN/inf propagate into the numbers as before
                 why.append("non-finite positions")
-            stretch[i, n] = edge_stretch(x_np[i], judged_edges, model.rest_edge_len[i][free_edge])
+                stretch[i, n] = edge_stretch(x_np[i], judged_edges, model.rest_edge_len[i][free_edge])
+                if d_all is None:
+                    d_all = fd.vertex_depths() if fd.do_depth else np.zeros((b, n_v))
+                depth[i, n] = float(d_all[i].max()) if n_v else 0.0
+            else:
+                stretch[i, n] = float(st["stretch"][i])
+                depth[i, n] = float(st["depth"][i]) if (check_depth and n_v) else 0.0
             if stretch[i, n] > STRETCH_LIMIT:
                 why.append(f"edge stretch {stretch[i, n]:.2f}x > {STRETCH_LIMIT:.0f}x rest")
-            depth[i, n] = float(d[i].max()) if n_v else 0.0
             if depth[i, n] > dx:
                 why.append(f"vertex {depth[i, n] * 100:.1f} cm inside the body (> dx = {dx * 100:.1f} cm)")
             if why:
                 ok[i, n] = False
                 reasons[i][n] = f"frame {n}: " + "; ".join(why)
 
-    x_np = s0.x.numpy().reshape(b, n_v, 3)
-    v_np = s0.v.numpy().reshape(b, n_v, 3)
-    record(0, x_np, v_np, frames[0])
+    if fd.do_depth:
+        probe.points.assign(frames[0].astype(np.float32))
+    st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
+    x_np, v_np = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(vel[:, 0])
+    record(0, st, x_np)
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        bx0, bx1 = frames[n], frames[n + 1]
-        bv = (bx1 - bx0) * fps
         v_garment = col.max_speed(v_np) + g * frame_dt
         dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
         near_body = model.n_body_faces > 0
         solver.fit_grid(s0, expected_growth=spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est))
-        # Body faces that can reach any instance's grid during this frame.
-        glo, ghi = solver.grid_box()
+        # Body faces that can reach any instance's grid during this frame (device: the grid box
+        # from the origins, the face cull, the body's collider inputs and top speeds).
         reach = v_garment * frame_dt + 2.0 * dx
-        box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
-        fids = col.cull_faces(bx0, bx1, model.body_faces_np, box_lo, box_hi)
-        faces_used[n] = fids.size
+        top = (np.asarray(solver.dims) - 1) * solver.dx
+        travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
+                                                        probe.points if fd.do_depth else None)
         # samples are laid at the frame's start: keep those the body can carry into the box
-        travel = col.max_speed(bv) * frame_dt if bv.size else 0.0
-        used = np.unique(model.body_faces_np[fids]) if fids.size else np.zeros(0, np.int64)
-        v_body = col.max_speed(bv[used]) if used.size else 0.0
+        travel = math.sqrt(travel2) * frame_dt
+        v_body = math.sqrt(v_body2)
         # A sample splats to nodes within 1.5 dx of it; a garment particle (vertex or element
         # centroid) reads nodes within 1.5 dx. Over the frame the body moves <= travel, the
         # garment <= max(its speed, the body's) * frame_dt; +1 dx slack. Farther samples cannot
         # touch a node that carries garment mass during this frame.
         radius = 4.0 * dx + travel + max(v_garment, v_body) * frame_dt
-        anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
         if samples is not None:
-            # the run's merged sample set (laid once): select this frame's active samples
-            pts = samples.positions(bx0)
-            keep = np.all((pts >= box_lo - travel) & (pts <= box_hi + travel), axis=1)
-            n_samples_raw[n] = int(keep.sum())
-            if cfg.cull_samples:
-                keep &= col.near_points_mask(pts, anchors, radius)
-            control.n_samples = samples.select(keep)
+            # the run's merged sample set (laid once): this frame's active samples, selected and
+            # compacted on the device (frame_device.FrameDevice.select)
+            xs = x_np.reshape(-1, 3)
+            x_lo, x_hi = (xs.min(axis=0), xs.max(axis=0)) if xs.size else (np.zeros(3), np.zeros(3))
+            fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
+                      bool(cfg.cull_samples and xs.size), control)
+            # CUDA: the splat is launched over the whole set (count on the device, read with the
+            # frame's results); CPU: over the active ones (a read here costs nothing)
+            control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
         else:
+            # per-frame sample laying (merge off, or a body too fine to lay once): host path
+            bx0 = frames[n]
+            glo, ghi = solver.grid_box()
+            box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
+            fids = col.cull_faces(bx0, frames[n + 1], model.body_faces_np, box_lo, box_hi)
+            anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
             sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, lo=box_lo - travel, hi=box_hi + travel)
             n_samples_raw[n] = sf.size
             if cfg.cull_samples and sf.size:
@@ -281,9 +313,7 @@ def simulate_garment(
             control.sample_face = wp.array(sf, dtype=int, device=device)
             control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
             control.n_samples = int(sf.size)
-        n_samples_used[n] = control.n_samples
-        control.body_x.assign(bx0.astype(np.float32))
-        control.body_v.assign(bv.astype(np.float32))
+            n_samples_used[n] = control.n_samples
         dt_max = solver.max_dt(max(v_garment, v_body))
         steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
         n_sub[n] = steps
@@ -307,12 +337,17 @@ def simulate_garment(
         wp.synchronize_device(device)
         substep_s[n] = time.perf_counter() - ts  # the substep loop alone (device-synchronised)
         substep_cpu_s[n] = time.thread_time() - tsc
-        faults = solver.read_faults()
-        x_np = s0.x.numpy().reshape(b, n_v, 3)
-        v_np = s0.v.numpy().reshape(b, n_v, 3)
-        frame_s[n] = time.perf_counter() - t0
+        # checks on the device, then one read-back: garment state, check numbers, faults, counts
+        st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
+        x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
+        faults = st["faults"]
+        if samples is not None:
+            n_samples_raw[n] = st["n_box"]
+            n_samples_used[n] = st["n_active"]
+        record(n + 1, st, x_np)
+        frame_s[n] = time.perf_counter() - t0  # the whole frame, checks included
         frame_cpu_s[n] = time.thread_time() - c0  # CPU time of this thread (Warp's CPU kernels run on it)
-        record(n + 1, x_np, v_np, bx1)
+        host_s[n] = frame_s[n] - substep_s[n]
         for i in range(b):
             f = int(faults[i])
             if f & FAULT_NONFINITE:
@@ -330,6 +365,7 @@ def simulate_garment(
         "total_s": time.perf_counter() - t_start,
         "frame_s": frame_s.tolist(),
         "frame_cpu_s": frame_cpu_s.tolist(),
+        "host_s": host_s.tolist(),  # frame_s - substep_loop_s: per-frame work outside the substeps
         "substep_loop_s": substep_s.tolist(),
         "substep_loop_cpu_s": substep_cpu_s.tolist(),
         "grid_dims": list(solver.dims),

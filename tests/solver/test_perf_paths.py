@@ -116,3 +116,116 @@ def test_cuda_graph_replay_equals_plain_launches():
     p = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, cuda_graphs=False))
     assert g.timing["graph_launches"] > 0 and p.timing["graph_launches"] == 0
     np.testing.assert_allclose(g.positions, p.positions, atol=1e-4)
+
+
+def _touched_samples(solver, control):
+    """Samples of the whole merged set whose B-spline stencil (at the body's current position)
+    holds a node with garment mass on some instance's grid: the ones that splat this substep."""
+    faces = solver.model.body_faces_np
+    face = control.sample_face.numpy()
+    bary = control.sample_bary.numpy().astype(np.float64)
+    bx = control.body_x.numpy().astype(np.float64)
+    p = np.einsum("si,sij->sj", bary, bx[faces[face]])
+    mass = solver.grid_mass.numpy().reshape((solver.model.n_instances,) + tuple(solver.dims))
+    dims = np.asarray(solver.dims)
+    offs = np.stack(np.meshgrid([0, 1, 2], [0, 1, 2], [0, 1, 2], indexing="ij"), -1).reshape(-1, 3)
+    touched = np.zeros(face.size, dtype=bool)
+    for b, o in enumerate(solver.origin.numpy().astype(np.float64)):
+        nodes = np.floor((p - o) / solver.dx - 0.5).astype(np.int64)[:, None, :] + offs[None]  # (S, 27, 3)
+        inside = np.all((nodes >= 0) & (nodes < dims), axis=2)
+        q = np.where(inside[..., None], nodes, 0)
+        touched |= (inside & (mass[b][q[..., 0], q[..., 1], q[..., 2]] > 0)).any(axis=1)
+    return touched
+
+
+def _selection_run(monkeypatch):
+    """A sheet falling onto a rising sphere much larger than it (most of the body is far from the
+    garment). Records per frame: the device selection, the former numpy rule (box + near_points_mask
+    on the same inputs) and the samples that touched garment mass in any substep."""
+    from solver.mpm import frame_device as fdm
+    from solver.mpm import solver as sm
+
+    sv, sf = icosphere(3, 0.3, center=(0.0, -0.3, 0.0))
+    v, f = sheet(9, 9, 0.16, 0.16, 0.03)
+    frames = np.stack([sv + [0.0, 0.02 * n, 0.0] for n in range(6)])  # 0.5 m/s up into the sheet
+    rec = {"active": [], "old": [], "touched": [], "size": None}
+    select, update = fdm.FrameDevice.select, sm.MPMSolver.grid_update
+
+    def select_and_record(self, samples, x, x_lo, x_hi, pad, radius, use_near, control):
+        select(self, samples, x, x_lo, x_hi, pad, radius, use_near, control)
+        n = int(samples.n_active.numpy()[0])
+        rec["active"].append(samples.active.numpy()[:n].copy())
+        rec["size"] = samples.size
+        pts = samples.positions(control.body_x.numpy().astype(np.float64))
+        lo, hi = self.box.numpy()
+        keep = np.all((pts >= lo - pad) & (pts <= hi + pad), axis=1)
+        xs = x.numpy().reshape(self.b, -1, 3)
+        anchors = np.concatenate([xs.reshape(-1, 3), xs[:, self.model.faces_np].mean(axis=2).reshape(-1, 3)])
+        rec["old"].append(keep & col.near_points_mask(pts, anchors, radius))
+        rec["touched"].append(np.zeros(samples.size, dtype=bool))
+
+    def update_and_record(self, state, control, dt, gravity=None):
+        if control is not None and rec["touched"]:
+            rec["touched"][-1] |= _touched_samples(self, control)
+        return update(self, state, control, dt, gravity)
+
+    monkeypatch.setattr(fdm.FrameDevice, "select", select_and_record)
+    monkeypatch.setattr(sm.MPMSolver, "grid_update", update_and_record)
+    r = simulate_garment(v, f, None, sf, frames, 25.0, CLOTH, 0.025, 10, config=SolverConfig(margin_cells=4))
+    monkeypatch.undo()
+    return r, rec
+
+
+def test_device_selection_keeps_every_sample_that_reaches_garment_mass(monkeypatch):
+    """Inclusion, not a snapshot: every sample of the run's merged set that touches a node with
+    garment mass in some substep of a frame (and so every such sample the former numpy rule
+    kept) is in that frame's device-selected active list; the list is ascending (the order the
+    host rule produced) and the same run to run."""
+    r, rec = _selection_run(monkeypatch)
+    assert r.success.all()
+    touched_any = 0
+    for active, old, touched in zip(rec["active"], rec["old"], rec["touched"]):
+        keep = np.zeros(rec["size"], dtype=bool)
+        keep[active] = True
+        assert np.all(np.diff(active) > 0)  # ascending: prefix-sum compaction, no atomic order
+        assert keep[touched].all(), np.nonzero(touched & ~keep)[0]
+        assert keep[old & touched].all()
+        touched_any += int(touched.sum())
+        assert active.size < 0.5 * rec["size"]  # the far side of the sphere is culled
+    assert touched_any > 0  # the body did reach the sheet
+    _, again = _selection_run(monkeypatch)
+    assert all(np.array_equal(a, b) for a, b in zip(rec["active"], again["active"]))
+
+
+def test_device_checks_equal_host_checks():
+    """Edge stretch and depth reduced on the device equal the numpy/host probe numbers."""
+    from solver.mpm.simulate import BodyDepthProbe, edge_stretch
+
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(11, 11, 0.24, 0.24, 0.0)  # through the sphere: vertices inside the body
+    r = simulate_garment(v, f, None, sf, static_frames(sv, 3), 25.0, [CLOTH, CLOTH.replace(density=300.0)], 0.025, 10,
+                         config=SolverConfig(margin_cells=4))
+    model = build_model(v, f, [CLOTH, CLOTH.replace(density=300.0)], body_faces=sf)
+    probe = BodyDepthProbe(sf, len(sv), "cpu")
+    for b in range(2):
+        for n in range(3):
+            x = r.positions[b, n]
+            assert r.max_edge_stretch[b, n] == edge_stretch(x, model.edges_np, model.rest_edge_len[b])
+            d = probe.depths(sv, wp.array(x, dtype=wp.vec3))
+            assert r.max_depth[b, n] == float(d.max())
+    assert not r.ok[:, 0].any() and "inside the body" in r.reasons[0][0]
+
+
+def test_streamed_body_frames_equal_resident(monkeypatch):
+    """A long body sequence is streamed to the device two frames at a time: same result."""
+    from solver.mpm import frame_device as fdm
+
+    sv, sf = icosphere(2, 0.08)
+    frames = np.stack([sv + [0.0, 0.004 * n, 0.0] for n in range(4)])
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 10)
+    resident = simulate_garment(*args, config=SolverConfig(margin_cells=4))
+    monkeypatch.setattr(fdm.BodyFrames, "MAX_RESIDENT_BYTES", 0)
+    streamed = simulate_garment(*args, config=SolverConfig(margin_cells=4))
+    assert np.array_equal(resident.positions, streamed.positions)
+    assert resident.timing["collider_samples_splatted"] == streamed.timing["collider_samples_splatted"]
