@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import dataclass, field
 
 from pipeline.stage import Stage, StageError, StageOutput, positive, register
@@ -70,6 +71,11 @@ class FitPhysics(Stage):
         from stages.motion import resolved
 
         rest = resolved(cap, tracked[0], body[0])    # rest shape and start state
+        from solver.mpm.resolution import resolution_warning
+
+        coarse = resolution_warning(rest, cap["garment_faces"], p.dx)
+        if coarse:
+            print(f"warning: [fit_physics] {coarse}", file=sys.stderr)
         base = GarmentMaterial()
         args = (rest, cap["garment_faces"], attachment_of(cap), cap["body_faces"], body, cap.fps)
 
@@ -87,6 +93,7 @@ class FitPhysics(Stage):
         fit, fitted, theta0 = result.fit, result.material, result.initial_theta
         initial_rms = math.sqrt(2 * fit.history[0]["cost"]) if fit.history else None
         record = {
+            "resolution_warning": coarse,
             "parametrisation": result.parametrisation,
             "theta": fit.theta.tolist(), "initial_theta": list(theta0),
             "youngs_modulus": fitted.youngs_modulus, "rest_shape_alpha": fitted.rest_shape_alpha,

@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass, field
 
-from pipeline.stage import Stage, StageError, StageOutput, positive, register
+from pipeline.stage import ProjectPath, Stage, StageError, StageOutput, positive, register
 from stages.motion import motion_inputs
 
 OUTPUT = "garment.npz"
@@ -19,6 +20,8 @@ class SimulateParams:
     max_frames: int = field(default=0, metadata={"help": "simulate only the first N frames of each motion (0 = all)"})
     train_clip: str = "train"
     allow_failed_frames: bool = field(default=False, metadata={"help": "publish even if a frame fails the success checks (the failures are recorded)"})
+    scene: str = field(default="", metadata={"help": "USD file (relative to the project) whose meshes collide with the garment "
+                                                     "besides the body: a chair, a floor (static or animated); empty = none"})
 
 
 def material_from_fit(fit_dir, **overrides):
@@ -31,7 +34,7 @@ def material_from_fit(fit_dir, **overrides):
 @register
 class Simulate(Stage):
     name = "simulate"
-    version = 2
+    version = 3
     Params = SimulateParams
     fan_out = "motion"
     outputs = (OUTPUT, REPORT)
@@ -39,7 +42,8 @@ class Simulate(Stage):
 
     @classmethod
     def needs(cls, params, project, motion=None):
-        return {"ingest": StageOutput("ingest"), "fit": StageOutput("fit_physics"), **motion_inputs(motion)}
+        scene = {"scene": ProjectPath(params.scene)} if params.scene else {}
+        return {"ingest": StageOutput("ingest"), "fit": StageOutput("fit_physics"), **motion_inputs(motion), **scene}
 
     def run(self, ctx):
         import numpy as np
@@ -53,11 +57,31 @@ class Simulate(Stage):
         motion = load_motion(cap, ctx.motion, ctx.inputs, p.train_clip, p.max_frames)
         material = material_from_fit(ctx.input("fit"))
         n = len(motion.body_frames)
+        collider_faces, collider_frames, closed, scene_info = cap["body_faces"], motion.body_frames, None, None
+        if p.scene:
+            from solver.mpm.scene import append_colliders
+            from usd_io.scene import SceneColliderError, read_scene_colliders
+
+            seconds = (motion.frame_start + np.arange(n)) / motion.fps  # time code = frame at fps
+            try:
+                sc = read_scene_colliders(ctx.input("scene"), seconds=seconds)
+            except SceneColliderError as exc:
+                raise StageError(f"[simulate] scene: {exc}") from None
+            collider_faces, collider_frames, closed = append_colliders(cap["body_faces"], motion.body_frames,
+                                                                       sc.faces, sc.points)
+            scene_info = {"path": p.scene, "meshes": sc.prims, "faces": int(sc.faces.shape[0]),
+                          "animated": sc.animated, "conversion": sc.conversion}
+        from solver.mpm.resolution import resolution_warning
+
+        rest = garment_rest(cap, p.train_clip)
+        coarse = resolution_warning(rest, cap["garment_faces"], p.dx)
+        if coarse:
+            print(f"warning: [simulate] {coarse}", file=sys.stderr)
         result = simulate_garment(
-            garment_rest(cap, p.train_clip), cap["garment_faces"], attachment_of(cap), cap["body_faces"],
-            motion.body_frames, motion.fps, [material], dx=p.dx, substeps=p.substeps, device=p.device,
+            rest, cap["garment_faces"], attachment_of(cap), collider_faces,
+            collider_frames, motion.fps, [material], dx=p.dx, substeps=p.substeps, device=p.device,
             initial_vertices=motion.garment_start, resolve_initial_penetration=True,
-            progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"))
+            progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"), closed_body_faces=closed)
         ok = result.ok[0]
         failures = [{"frame": motion.frame_start + i, "reason": result.reasons[0][i]}
                     for i in range(n) if not ok[i]]
@@ -68,6 +92,7 @@ class Simulate(Stage):
             "failures": failures, "max_edge_stretch": float(result.max_edge_stretch[0].max()),
             "max_depth_m": float(result.max_depth[0].max()), "timing": result.timing,
             "device": p.device, "material": material.__dict__ if hasattr(material, "__dict__") else str(material),
+            "scene": scene_info, "resolution_warning": coarse,
         }
         (ctx.out / REPORT).write_text(json.dumps(report, indent=2, default=float))
         if failures and not p.allow_failed_frames:

@@ -24,6 +24,7 @@ from .splats import GaussianSplats, read_gaussians, write_gaussians  # noqa: E40
 from .ply import read_gaussians_ply, write_gaussians_ply  # noqa: E402
 from .assembly import BakedGarment, SplatFrames, read_baked_garment, read_baked_splats, write_asset, write_bake  # noqa: E402
 from .clips import CLIP_FOLDER, MANIFEST_NAME, clip_file_name, clip_ranges  # noqa: E402
+from .scene import SceneColliderError, SceneColliders, read_scene_colliders  # noqa: E402
 from . import layout  # noqa: E402
 
 __all__ = [

@@ -2,6 +2,8 @@
 
 Layout: B instances of one garment. Vertex arrays are flat (B*V), element arrays (B*T), grid
 arrays (B*N) with N = nx*ny*nz nodes per instance; instance b's grid starts at origin[b].
+Material constants (mu, lam, gamma, kappa, friction, isotropic) are per element (B*T), so the
+garments of one instance (model.PartMaterials) keep their own materials on the shared grid.
 """
 
 import warp as wp
@@ -204,10 +206,10 @@ def element_stress(
     i2 = b * n_verts + f[2]
     fh = element_frame(x[i0], x[i1], x[i2], d3[e]) * rest_inv[e]
     p = wp.mat33(0.0)
-    if isotropic[b] != 0:
-        p = fixed_corotated_pk1(fh, mu[b], lam[b])
+    if isotropic[e] != 0:
+        p = fixed_corotated_pk1(fh, mu[e], lam[e])
     else:
-        p = anisotropic_pk1(fh, mu[b], lam[b], gamma[b], kappa[b])
+        p = anisotropic_pk1(fh, mu[e], lam[e], gamma[e], kappa[e])
     # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
     g = volume[e] * p * wp.transpose(rest_inv[e])
     f1 = -col(g, 0)
@@ -425,7 +427,7 @@ def update_elements(
     d = d3[e] + dt * (grad_v * d3[e])
     elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
     elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
-    if isotropic[b] == 0:
+    if isotropic[e] == 0:
         fh = element_frame(x_new[i0], x_new[i1], x_new[i2], d) * rest_inv[e]
         q = gram_schmidt_q(fh)
         r = wp.transpose(q) * fh
@@ -439,8 +441,8 @@ def update_elements(
             r23 = 0.0
         else:
             # Friction cone: shear traction gamma |r_s| bounded by c_f times the normal traction.
-            shear = gamma[b] * wp.sqrt(r13 * r13 + r23 * r23)
-            bound = friction[b] * kappa[b] * (1.0 - r33) * (1.0 - r33)
+            shear = gamma[e] * wp.sqrt(r13 * r13 + r23 * r23)
+            bound = friction[e] * kappa[e] * (1.0 - r33) * (1.0 - r33)
             if shear > bound:
                 s = bound / shear
                 r13 = r13 * s

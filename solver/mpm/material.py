@@ -107,12 +107,55 @@ class GarmentMaterial:
         return math.sqrt(max(self.shear_stiffness, self.normal_stiffness) / (3.0 * self.density))
 
 
-def as_material_list(materials) -> list[GarmentMaterial]:
-    if isinstance(materials, GarmentMaterial):
+@dataclasses.dataclass(frozen=True, eq=False)
+class PartMaterials:
+    """One instance made of several garments (parts) of one mesh, each with its own material.
+
+    ``materials[p]`` is part p's GarmentMaterial; ``tri_part`` (T,) names the part of every
+    triangle. build_model turns it into per-triangle (stiffness, friction, isotropic) and
+    per-vertex (mass) parameters, and scales each part's rest shape about its own attachment
+    (``rest_shape_alpha`` of that part). One body friction per instance: the collider projection
+    acts on grid nodes, which the parts share, so the parts must agree on it.
+    """
+
+    materials: tuple
+    tri_part: np.ndarray
+
+    def __post_init__(self):
+        mats = tuple(self.materials)
+        if not mats or not all(isinstance(m, GarmentMaterial) for m in mats):
+            raise TypeError("PartMaterials.materials must be a non-empty sequence of GarmentMaterial")
+        part = np.asarray(self.tri_part, dtype=np.int64).reshape(-1)
+        if part.size and (part.min() < 0 or part.max() >= len(mats)):
+            raise ValueError(f"PartMaterials.tri_part must lie in [0, {len(mats)}), got [{part.min()}, {part.max()}]")
+        frictions = {m.body_friction for m in mats}
+        if len(frictions) > 1:
+            raise ValueError(f"PartMaterials: the parts' body_friction differ ({sorted(frictions)}); the collider "
+                             "projection acts on the shared grid nodes, so one value per instance is needed")
+        object.__setattr__(self, "materials", mats)
+        object.__setattr__(self, "tri_part", part)
+
+    @property
+    def body_friction(self) -> float:
+        return self.materials[0].body_friction
+
+    def wave_speed(self) -> float:
+        return max(m.wave_speed() for m in self.materials)
+
+    def membrane_wave_speed(self) -> float:
+        return max(m.membrane_wave_speed() for m in self.materials)
+
+    def normal_wave_speed(self) -> float:
+        return max(m.normal_wave_speed() for m in self.materials)
+
+
+def as_material_list(materials) -> list:
+    """A list of instance materials: each a GarmentMaterial or a PartMaterials."""
+    if isinstance(materials, (GarmentMaterial, PartMaterials)):
         return [materials]
     mats = list(materials)
-    if not mats or not all(isinstance(m, GarmentMaterial) for m in mats):
-        raise TypeError("materials must be a GarmentMaterial or a non-empty list of them")
+    if not mats or not all(isinstance(m, (GarmentMaterial, PartMaterials)) for m in mats):
+        raise TypeError("materials must be a GarmentMaterial (or PartMaterials) or a non-empty list of them")
     return mats
 
 

@@ -1,7 +1,9 @@
 """Model (static data), State (per-step particle data) and Control (body input) of the cloth MPM.
 
 Everything is batched: B instances of one garment topology with per-instance materials and rest
-shapes. Particle arrays are flat, instance-major: vertex p of instance b is b*V + p.
+shapes. Particle arrays are flat, instance-major: vertex p of instance b is b*V + p. Material
+constants are stored per element (B*T) and masses per vertex (B*V), so one instance may be made
+of several garments with their own materials (`PartMaterials`: a top and a skirt on one grid).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import dataclasses
 import numpy as np
 import warp as wp
 
-from .material import GarmentMaterial, as_material_list, scale_rest_shape
+from .material import GarmentMaterial, PartMaterials, as_material_list, scale_rest_shape
 
 # Triangles whose quality (shortest altitude / longest edge) is below this get their stress
 # volume scaled by (q/q_ref)^2: a sliver's stiffness grows like 1/q, so it would dictate dt.
@@ -29,13 +31,14 @@ class Model:
     elem_volume: wp.array  # (B*T,) stress volume: area*h/4, softened on slivers
     vertex_mass: wp.array  # (B*V,) rho * sum of a quarter of incident triangle volumes
     elem_mass: wp.array  # (B*T,) rho * area * h / 4 (used only with SolverConfig.element_momentum)
+    # per element (B*T): the material of the element's part
     mu: wp.array
     lam: wp.array
     gamma: wp.array
     kappa: wp.array
     friction: wp.array  # c_f = tan(friction angle)
-    body_friction: wp.array
-    isotropic: wp.array
+    body_friction: wp.array  # per instance (B,): the collider acts on shared grid nodes
+    isotropic: wp.array  # per element (B*T,) int
     att_vertex: wp.array
     att_tri: wp.array
     att_bary: wp.array
@@ -54,6 +57,8 @@ class Model:
     rest_vertices: np.ndarray  # (B, V, 3)
     edge_scale: float  # median rest edge length (m), elastic CFL length
     inactive_tris: int
+    tri_part: np.ndarray | None = None  # (B, T) part (garment) of every triangle; 0 for one garment
+    vertex_part: np.ndarray | None = None  # (B, V) part of every vertex
 
     def wave_speed(self) -> float:
         return max(m.wave_speed() for m in self.materials)
@@ -102,8 +107,8 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
-def _rest_frames(rest: np.ndarray, faces: np.ndarray, thickness: float):
-    """Per-triangle R0^-1, area, quality for one rest shape."""
+def _rest_frames(rest: np.ndarray, faces: np.ndarray, thickness):
+    """Per-triangle R0^-1, area, quality for one rest shape; thickness: a float or (T,) per triangle."""
     x0, x1, x2 = rest[faces[:, 0]], rest[faces[:, 1]], rest[faces[:, 2]]
     d1, d2 = x1 - x0, x2 - x0
     cross = np.cross(d1, d2)
@@ -126,6 +131,62 @@ def _rest_frames(rest: np.ndarray, faces: np.ndarray, thickness: float):
     return rinv, area, vol, ok
 
 
+_ELEMENT_PARAMS = {
+    "mu": lambda m: m.lame[0],
+    "lam": lambda m: m.lame[1],
+    "gamma": lambda m: m.shear_stiffness,
+    "kappa": lambda m: m.normal_stiffness,
+    "friction": lambda m: m.friction_coefficient,
+    "isotropic": lambda m: int(m.isotropic),
+}
+
+
+def _instance_parts(m, n_tris: int):
+    """(part materials, (T,) part of every triangle) of one instance's material entry."""
+    if isinstance(m, PartMaterials):
+        if m.tri_part.size != n_tris:
+            raise ValueError(f"PartMaterials.tri_part has {m.tri_part.size} entries for {n_tris} triangles")
+        return m.materials, m.tri_part.astype(np.int64)
+    return (m,), np.zeros(n_tris, np.int64)
+
+
+def _vertex_parts(faces: np.ndarray, tri_part: np.ndarray, n_verts: int, n_parts: int) -> np.ndarray:
+    """(V,) part of every vertex; a vertex shared by triangles of two parts is an error (the parts
+    are separate garments), one on no triangle belongs to part 0."""
+    vp = np.zeros(n_verts, np.int64)
+    if n_parts == 1 or faces.size == 0:
+        return vp
+    lo = np.full(n_verts, n_parts, np.int64)
+    hi = np.full(n_verts, -1, np.int64)
+    per_corner = np.repeat(tri_part, 3)
+    np.minimum.at(lo, faces.reshape(-1), per_corner)
+    np.maximum.at(hi, faces.reshape(-1), per_corner)
+    shared = np.nonzero((hi >= 0) & (lo != hi))[0]
+    if shared.size:
+        raise ValueError(f"{shared.size} vertices (first: {int(shared[0])}) belong to triangles of two parts; "
+                         "the garments of one instance must not share vertices")
+    used = hi >= 0
+    vp[used] = hi[used]
+    return vp
+
+
+def _scaled_rest(rest: np.ndarray, att_v: np.ndarray, parts, vertex_part: np.ndarray) -> np.ndarray:
+    """Rest shape of one instance: each part's Y scaled by its rest_shape_alpha about its own
+    attachment height (DESIGN: Y' = y_a + alpha (Y - y_a))."""
+    if len(parts) == 1:
+        return scale_rest_shape(rest, att_v, parts[0].rest_shape_alpha)
+    out = np.array(rest, dtype=np.float64, copy=True)
+    for p, pm in enumerate(parts):
+        sel = np.nonzero(vertex_part == p)[0]
+        if sel.size == 0:
+            continue
+        local = np.full(rest.shape[0], -1, np.int64)
+        local[sel] = np.arange(sel.size)
+        att_local = local[att_v]
+        out[sel] = scale_rest_shape(rest[sel], att_local[att_local >= 0], pm.rest_shape_alpha)
+    return out
+
+
 def build_model(
     rest_vertices,
     faces,
@@ -135,7 +196,10 @@ def build_model(
     device: str = "cpu",
     gravity=(0.0, -9.81, 0.0),
 ) -> Model:
-    """Static data for B = len(materials) instances; rest shape per instance from its alpha."""
+    """Static data for B = len(materials) instances; rest shape per instance from its alpha.
+
+    An entry of `materials` is a GarmentMaterial or a PartMaterials (several garments of this
+    mesh in one instance, each triangle with its part's material: solver.mpm.multi_garment)."""
     mats = as_material_list(materials)
     rest = np.asarray(rest_vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
@@ -163,20 +227,30 @@ def build_model(
         raise ValueError("attachment refers to a body triangle that does not exist")
 
     rinv_all, vol_all, mass_all, emass_all, rest_all, edge_len_all = [], [], [], [], [], []
+    param_all = {k: [] for k in ("mu", "lam", "gamma", "kappa", "friction", "isotropic")}
+    tri_part_all, vertex_part_all = [], []
     edges = unique_edges(faces) if n_t else np.zeros((0, 2), np.int64)
     inactive = 0
     for m in mats:
-        r = scale_rest_shape(rest, att_v, m.rest_shape_alpha)
-        rinv, area, vol, ok = _rest_frames(r, faces, m.thickness)
+        parts, tri_part = _instance_parts(m, n_t)
+        vertex_part = _vertex_parts(faces, tri_part, n_v, len(parts))
+        r = _scaled_rest(rest, att_v, parts, vertex_part)
+        h = np.array([pm.thickness for pm in parts])[tri_part]
+        rho = np.array([pm.density for pm in parts])[tri_part]
+        rinv, area, vol, ok = _rest_frames(r, faces, h)
         inactive = max(inactive, int((~ok).sum()))
         vmass = np.zeros(n_v)
-        np.add.at(vmass, faces.reshape(-1), np.repeat(0.25 * area * m.thickness * m.density, 3))
+        np.add.at(vmass, faces.reshape(-1), np.repeat(0.25 * area * h * rho, 3))
         rinv_all.append(rinv)
-        emass_all.append(0.25 * area * m.thickness * m.density)
+        emass_all.append(0.25 * area * h * rho)
         vol_all.append(vol)
         mass_all.append(vmass)
         rest_all.append(r)
         edge_len_all.append(np.linalg.norm(r[edges[:, 0]] - r[edges[:, 1]], axis=1))
+        for key, fn in _ELEMENT_PARAMS.items():
+            param_all[key].append(np.array([fn(pm) for pm in parts])[tri_part])
+        tri_part_all.append(tri_part)
+        vertex_part_all.append(vertex_part)
     edge_scale = float(np.median(edge_len_all[0])) if edges.size else 1.0
 
     def arr(a, dtype):
@@ -184,6 +258,9 @@ def build_model(
 
     def per_inst(fn, dtype=float):
         return wp.array(np.array([fn(m) for m in mats]), dtype=dtype, device=device)
+
+    def per_elem(key, dtype=float):
+        return wp.array(np.concatenate(param_all[key]) if n_t else np.zeros(0), dtype=dtype, device=device)
 
     return Model(
         device=device,
@@ -195,13 +272,13 @@ def build_model(
         elem_volume=arr(np.concatenate(vol_all).astype(np.float32), float),
         vertex_mass=arr(np.concatenate(mass_all).astype(np.float32), float),
         elem_mass=arr(np.concatenate(emass_all).astype(np.float32), float),
-        mu=per_inst(lambda m: m.lame[0]),
-        lam=per_inst(lambda m: m.lame[1]),
-        gamma=per_inst(lambda m: m.shear_stiffness),
-        kappa=per_inst(lambda m: m.normal_stiffness),
-        friction=per_inst(lambda m: m.friction_coefficient),
+        mu=per_elem("mu"),
+        lam=per_elem("lam"),
+        gamma=per_elem("gamma"),
+        kappa=per_elem("kappa"),
+        friction=per_elem("friction"),
         body_friction=per_inst(lambda m: m.body_friction),
-        isotropic=per_inst(lambda m: int(m.isotropic), int),
+        isotropic=per_elem("isotropic", int),
         att_vertex=arr(att_v, int),
         att_tri=arr(att_t, int),
         att_bary=arr(att_b, wp.vec3),
@@ -219,6 +296,8 @@ def build_model(
         rest_vertices=np.stack(rest_all),
         edge_scale=edge_scale,
         inactive_tris=inactive,
+        tri_part=np.stack(tri_part_all),
+        vertex_part=np.stack(vertex_part_all),
     )
 
 
