@@ -27,6 +27,7 @@ def main() -> int:
     ap.add_argument("--device", default="cuda:0")
     ap.add_argument("--scale", default="full", choices=("ci", "full"))
     ap.add_argument("--cases", default="", help="comma list (default: all)")
+    ap.add_argument("--long-run-frames", type=int, default=None, help="override the scale's long-run length (e.g. 1000 at ci scale on a CPU)")
     ap.add_argument("--out", default=str(HERE / "results"))
     args = ap.parse_args()
 
@@ -45,13 +46,15 @@ def main() -> int:
             last[0] = time.perf_counter()
             print(f"{done}/{total} {label}", flush=True)
 
-    result = run_stress_suite(cases, device=args.device, scale=args.scale, progress=progress)
+    result = run_stress_suite(cases, device=args.device, scale=args.scale, progress=progress,
+                              long_run_frames=args.long_run_frames)
     rec = dict(benchmeta.machine(args.device), benchmark="stress", scale=args.scale,
-               wall_s=round(time.perf_counter() - t0, 1), **result)
+               bench_wall_s=round(time.perf_counter() - t0, 1), **result)
     card = re.sub(r"[^A-Za-z0-9]+", "-", str(rec.get("card") or rec.get("cpu") or "unknown")).strip("-").lower()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / f"stress-{args.scale}-{card}.json"
+    long = f"-long{args.long_run_frames}" if args.long_run_frames else ""
+    path = out / f"stress-{args.scale}{long}-{card}.json"
     path.write_text(json.dumps(rec, indent=2, sort_keys=True, default=str) + "\n")
     for c in result["cases"]:
         print(f"{c['name']:28s} {'ok' if c['ok'] else 'FAIL'} frames {c.get('frames')} {c.get('reason') or ''}")
