@@ -40,11 +40,13 @@ STRETCH_LIMIT = 3.0  # DESIGN.md: no edge beyond 3x rest (the solver checks it; 
 
 # Settings of the two scales. "ci" keeps every case to seconds on one CPU core (Warp's CPU
 # backend is single-threaded): a ~190-vertex skirt, a coarser (5k-triangle) body, dx = 5 cm.
-# "full" is the demo's resolution (2.9k-vertex skirt, 14k-triangle body, dx = 2 cm,
+# "full" is a production-like resolution (2.9k-vertex skirt, 14k-triangle body, dx = 1.5 cm,
 # 100 substeps requested as the simulate stage does) and 1000 frames for the long run.
 SCALES: dict[str, dict[str, Any]] = {
     "ci": dict(dx=0.05, substeps=10, garment_resolution=0.25, body_spacing=0.03, long_run_frames=100),
-    "full": dict(dx=0.02, substeps=100, garment_resolution=1.0, body_spacing=0.0185, long_run_frames=1000),
+    # full: dx 1.5 cm <= 0.75 x the 2.9k-vertex skirt's median edge (2.1 cm; solver/mpm/resolution.py):
+    # at dx 2 cm the fast spin tore the band (9.9x rest), as the demo skirt did at 4 cm
+    "full": dict(dx=0.015, substeps=100, garment_resolution=1.0, body_spacing=0.0185, long_run_frames=1000),
 }
 
 

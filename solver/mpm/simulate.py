@@ -91,21 +91,70 @@ class BodyDepthProbe:
             self.mesh.refit()
 
 
+# After the start-up push-out, edges stretched beyond this (a vertex pushed to another side of
+# the body than its neighbours) are shortened back towards their rest length, a few rounds.
+RELAX_STRETCH = 1.5
+RELAX_ROUNDS = 20
+
+
+def _shorten_stretched_edges(x, edges, rest, movable, limit):
+    """One Jacobi round: every edge longer than limit x rest moves its movable ends towards rest
+    length (half each); x (B, V, 3), rest (B, E). Returns the new x and the worst ratio before."""
+    d = x[:, edges[:, 1]] - x[:, edges[:, 0]]
+    length = np.linalg.norm(d, axis=-1)
+    ratio = np.where(rest > 1e-9, length / np.maximum(rest, 1e-9), 1.0)
+    worst = float(ratio.max()) if ratio.size else 1.0
+    if worst <= limit:
+        return x, worst
+    over = ratio > limit
+    corr = np.where(over[..., None], 0.5 * (1.0 - rest / np.maximum(length, 1e-12))[..., None] * d, 0.0)
+    delta = np.zeros_like(x)
+    count = np.zeros(x.shape[:2])
+    for b in range(x.shape[0]):
+        np.add.at(delta[b], edges[:, 0], corr[b])
+        np.add.at(delta[b], edges[:, 1], -corr[b])
+        np.add.at(count[b], edges[over[b], 0], 1.0)
+        np.add.at(count[b], edges[over[b], 1], 1.0)
+    step = delta / np.maximum(count, 1.0)[..., None]
+    return x + step * movable[None, :, None], worst
+
+
 def push_out(model, state, body_x: np.ndarray, offset: float, device: str, faces=None) -> int:
     """Move state vertices that lie inside the body (winding number) just outside it.
-    faces: the closed body's faces (default: all of model.body_faces_np)."""
+    faces: the closed body's faces (default: all of model.body_faces_np).
+
+    A vertex goes to its closest surface point, which for a vertex deep in a crease can be far
+    from where its neighbours go; edges that this stretches beyond RELAX_STRETCH x rest are then
+    shortened (attached vertices fixed) and the result pushed out again, RELAX_ROUNDS times at
+    most, so the start state is outside the body without torn edges where the geometry allows."""
     pts = wp.array(body_x.astype(np.float32), dtype=wp.vec3, device=device)
     faces = model.body_faces_np if faces is None else faces
     idx = wp.array(faces.reshape(-1).astype(np.int32), dtype=int, device=device)
     mesh = wp.Mesh(points=pts, indices=idx)
-    out = wp.clone(state.x)
-    moved = wp.zeros(1, dtype=int, device=device)
-    wp.launch(col.push_out_of_body, dim=len(state.x), inputs=[mesh.id, state.x, offset, out, moved], device=device)
     shape = (model.n_instances, model.n_verts, 3)
     x_old = state.x.numpy().reshape(shape).copy()  # numpy() is a view on CPU
-    x = out.numpy().reshape(shape)
-    x[:, model.att_vertex_np] = x_old[:, model.att_vertex_np]  # attached vertices stay on the body
-    state.x.assign(x.reshape(-1, 3))
+    attached = model.att_vertex_np
+
+    def pushed(x):
+        x_in = wp.array(x.reshape(-1, 3).astype(np.float32), dtype=wp.vec3, device=device)
+        out = wp.clone(x_in)
+        moved = wp.zeros(1, dtype=int, device=device)
+        wp.launch(col.push_out_of_body, dim=len(x_in), inputs=[mesh.id, x_in, offset, out, moved], device=device)
+        y = out.numpy().reshape(shape).copy()
+        y[:, attached] = x_old[:, attached]  # attached vertices stay on the body
+        return y, int(moved.numpy()[0])
+
+    x, n_moved = pushed(x_old)
+    if n_moved and model.edges_np.size:
+        movable = np.ones(model.n_verts, dtype=bool)
+        movable[attached] = False
+        for _ in range(RELAX_ROUNDS):
+            relaxed, worst = _shorten_stretched_edges(x.astype(np.float64), model.edges_np, model.rest_edge_len,
+                                                      movable, RELAX_STRETCH)
+            if worst <= RELAX_STRETCH:
+                break
+            x, _ = pushed(relaxed)
+    state.x.assign(x.reshape(-1, 3).astype(np.float32))
     return int(np.any(x != x_old, axis=-1).sum())
 
 

@@ -166,7 +166,13 @@ def test_unknown_case_and_scale_are_errors():
 
 def test_full_scale_settings():
     full = resolve_settings("full")
-    assert full.dx == 0.02 and full.long_run_frames == 1000 and full.garment_resolution == 1.0
+    assert full.long_run_frames == 1000 and full.garment_resolution == 1.0
+    # the grid is fine enough for the full-scale skirt's edges (coarser grids tear its band)
+    from solver.mpm.resolution import resolution_warning
+    from stages.capture import make_garment, make_mannequin
+
+    skirt = make_garment("skirt", make_mannequin("default"), resolution=full.garment_resolution)
+    assert resolution_warning(skirt.vertices, skirt.faces, full.dx) is None
     assert CASES["long_run"].frames(full) == 1000
     assert all(CASES[n].frames(full) >= 48 for n in CASES)
 
