@@ -44,8 +44,7 @@ STRETCH_LIMIT = 3.0  # DESIGN.md: no edge beyond 3x rest (the solver checks it; 
 # 100 substeps requested as the simulate stage does) and 1000 frames for the long run.
 SCALES: dict[str, dict[str, Any]] = {
     "ci": dict(dx=0.05, substeps=10, garment_resolution=0.25, body_spacing=0.03, long_run_frames=100),
-    # full: dx 1.5 cm <= 0.75 x the 2.9k-vertex skirt's median edge (2.1 cm; solver/mpm/resolution.py):
-    # at dx 2 cm the fast spin tore the band (9.9x rest), as the demo skirt did at 4 cm
+    # full: dx 1.5 cm, finer than the 2.9k-vertex skirt's 2.1 cm median edge (solver/mpm/resolution.py)
     "full": dict(dx=0.015, substeps=100, garment_resolution=1.0, body_spacing=0.0185, long_run_frames=1000),
 }
 
@@ -614,7 +613,7 @@ class StressParams:
 @register
 class Stress(Stage):
     name = "stress"
-    version = 1
+    version = 2
     Params = StressParams
     outputs = (OUTPUT,)
     description = "hard-case stability suite: stress.json with every case's frames, failures and the success rate"

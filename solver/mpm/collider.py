@@ -415,6 +415,7 @@ def project_collider(
 @wp.kernel
 def splat_attachment(
     x: wp.array(dtype=wp.vec3),
+    vertex_mass: wp.array(dtype=float),
     att_vertex: wp.array(dtype=int),
     att_tri: wp.array(dtype=int),
     att_bary: wp.array(dtype=wp.vec3),
@@ -428,14 +429,17 @@ def splat_attachment(
     att_weight: wp.array(dtype=float),
     att_velocity: wp.array(dtype=wp.vec3),
 ):
-    """Nodes in an attached vertex's stencil collect the body velocity at that vertex."""
+    """Nodes in an attached vertex's stencil collect the body velocity at that vertex, weighted by
+    the vertex's mass share of the node (so update_nodes can tell band nodes from cloth nodes)."""
     tid = wp.tid()
     b = tid // n_att
     a = tid - b * n_att
     f = body_faces[att_tri[a]]
     bc = att_bary[a]
     vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
-    local = (x[b * n_verts + att_vertex[a]] - origin[b]) / dx
+    p = b * n_verts + att_vertex[a]
+    m = vertex_mass[p]
+    local = (x[p] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
@@ -444,7 +448,7 @@ def splat_attachment(
             for k in range(3):
                 n = node_index(b, base, i, j, k, dims)
                 if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
+                    w = wts[0, i] * wts[1, j] * wts[2, k] * m
                     wp.atomic_add(att_weight, n, w)
                     wp.atomic_add(att_velocity, n, w * vel)
 

@@ -46,9 +46,12 @@ def update_nodes(
     gravity: wp.vec3,
     dt: float,
     damping: float,
+    override_share: float,
     grid_v: wp.array(dtype=wp.vec3),
 ):
-    """grid_velocity + project_collider + apply_attachment of the unfused step, then clear."""
+    """grid_velocity + project_collider + apply_attachment of the unfused step, then clear.
+    att_weight is the attached vertices' B-spline-weighted mass at the node: the body velocity
+    replaces the node's when that is at least override_share of the node's mass."""
     n = wp.tid()
     m = grid_mass[n]
     ws = col_weight[n]
@@ -64,7 +67,7 @@ def update_nodes(
         v = (grid_momentum[n] / m + dt * gravity) * wp.exp(-damping * dt)
     if ws > 0.0:
         v = project_on_body(v, col_normal[n], col_velocity[n], ws, body_friction, n // nodes_per_instance)
-    if wa > 0.0:
+    if wa > 0.0 and wa >= override_share * m:
         v = att_velocity[n] / wa
     grid_v[n] = v
     grid_mass[n] = 0.0

@@ -1,18 +1,20 @@
-"""Is the grid fine enough for the garment's mesh? (dx against the edge lengths.)
+"""Is the grid finer than the garment's mesh? (dx against the median edge length.)
 
-The in-plane forces are Lagrangian (per vertex) but reach the cloth through the grid: when dx is
-larger than the edges, a vertex and its neighbours share most of their B-spline stencil, their
-equal and opposite edge forces cancel on the nodes, and the band of a spinning skirt tears (a
-free vertex next to the attached waistband falls behind the body, its edge stretching linearly).
-Measured on the demo skirt (median edge 2.9 cm, spin test clip, 40 frames at 25 fps, CPU): dx 4 cm
-and 2.5 cm tear past 3x rest from frame ~17; dx 2 cm keeps every edge within 1.25x.
+Cloth detail shorter than dx (folds, the band's neighbourhood) reaches the grid only through
+the B-spline stencil, so a grid coarser than the mesh wastes the mesh's resolution. This module
+only advises: `simulate` and `fit_physics` warn when dx exceeds the median edge length.
+
+History (docs/solver.md): the first demo's spin tore the skirt's band at dx 4 cm (7.2x rest),
+which first looked like a resolution limit (dx 2 cm did not tear). The cause was the grid-level
+attachment override (solver.SolverConfig.attachment_override_share); after that fix dx 4 cm keeps
+the same spin within 1.29x. No tear threshold in dx is claimed here.
 """
 from __future__ import annotations
 
 import numpy as np
 
-#: dx / median edge length above which the band was seen to tear (2.5 / 2.9); 2 / 2.9 was fine.
-MAX_DX_OVER_EDGE = 0.75
+#: dx / median edge length above which the stages warn (the grid is coarser than the mesh).
+MAX_DX_OVER_EDGE = 1.0
 
 
 def median_edge_length(vertices, faces) -> float:
@@ -29,6 +31,6 @@ def resolution_warning(vertices, faces, dx: float) -> str | None:
     edge = median_edge_length(vertices, faces)
     if dx <= MAX_DX_OVER_EDGE * edge:
         return None
-    return (f"dx = {dx * 100:.2f} cm is coarse for this garment (median edge {edge * 100:.2f} cm): above "
-            f"{MAX_DX_OVER_EDGE:.2f} x the edge length the grid cancels edge forces and attached bands "
-            f"tear under fast motion; use dx <= {MAX_DX_OVER_EDGE * edge * 100:.2f} cm (see docs/solver.md)")
+    return (f"dx = {dx * 100:.2f} cm is coarser than this garment's mesh (median edge {edge * 100:.2f} cm): "
+            f"detail below dx is not resolved; dx <= {MAX_DX_OVER_EDGE * edge * 100:.2f} cm uses the mesh's "
+            f"resolution (see docs/solver.md)")

@@ -44,6 +44,12 @@ class SolverConfig:
     cull_samples: bool = True  # splat only body samples that can reach garment-occupied nodes this frame
     merge_samples: bool = True  # one splat per distinct surface point (shared corners/edges merged)
     cuda_graphs: bool = True  # on CUDA, capture a chunk of substeps once and replay it (run_substeps)
+    # Impose the body's velocity on grid nodes whose mass is at least this share attached
+    # vertices'. 0 overrides every node an attached vertex touches: those nodes then drop the
+    # edge forces of the free vertices next to the band, and a fast spin tore the band
+    # (full-scale stress fast_spin: 7.4x rest; docs/solver.md). Nodes dominated by the band keep
+    # the override (a clean pinned boundary: the hanging-strip convergence tests need it).
+    attachment_override_share: float = 0.5
 
 
 class MPMSolver:
@@ -264,7 +270,7 @@ class MPMSolver:
             wp.launch(
                 col.splat_attachment,
                 dim=m.n_instances * m.n_att,
-                inputs=[state.x, m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_v, self.origin, dims, self.dx, m.n_verts, m.n_att],
+                inputs=[state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_v, self.origin, dims, self.dx, m.n_verts, m.n_att],
                 outputs=[self.att_weight, self.att_velocity],
                 device=dev,
             )
@@ -272,7 +278,7 @@ class MPMSolver:
             gr.update_nodes,
             dim=len(self.grid_v),
             inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity,
-                    m.body_friction, self.n_nodes, g, dt, self.config.damping],
+                    m.body_friction, self.n_nodes, g, dt, self.config.damping, self.config.attachment_override_share],
             outputs=[self.grid_v],
             device=dev,
         )
