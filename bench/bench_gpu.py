@@ -177,13 +177,12 @@ def driver_version(device):
 def raster_bench(device, n, width, height, repeats):
     import warp as wp
 
-    from bench_raster import _timed, scene
+    from bench_raster import _timed, output_gradients, scene
     from solver.gaussians import Gaussians, render, render_backward
 
     params, cam = scene(n, width, height)
     g = Gaussians.from_numpy(**params, device=device)
-    d_color = wp.array(np.random.default_rng(1).normal(size=(height, width, 3)).astype(np.float32), dtype=wp.vec3, device=device)
-    d_alpha = wp.zeros((height, width), dtype=float, device=device)
+    d_color, d_alpha = output_gradients(width, height, device)
     with wp.ScopedDevice(device):
         render_backward(render(g, cam), d_color, d_alpha)  # warm-up: compile/load
         fwd = _timed(lambda: render(g, cam), repeats)

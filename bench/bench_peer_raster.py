@@ -27,7 +27,7 @@ import warp as wp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench_raster import scene  # noqa: E402
+from bench_raster import output_gradients, scene  # noqa: E402
 
 from solver.gaussians import Gaussians, render, render_backward  # noqa: E402
 
@@ -81,9 +81,7 @@ def main() -> None:
 
     # ours
     g = Gaussians.from_numpy(**params, device=device)
-    d_color = wp.array(np.random.default_rng(1).normal(size=(args.height, args.width, 3)).astype(np.float32),
-                       dtype=wp.vec3, device=device)
-    d_alpha = wp.zeros((args.height, args.width), dtype=float, device=device)
+    d_color, d_alpha = output_gradients(args.width, args.height, device)
     with wp.ScopedDevice(device):
         render_backward(render(g, cam), d_color, d_alpha)
         ours_fwd = _median_ms(lambda: render(g, cam), wp.synchronize, args.repeats)

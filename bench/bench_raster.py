@@ -37,6 +37,13 @@ def scene(n: int, width: int, height: int, seed: int = 0):
     return params, cam
 
 
+def output_gradients(width: int, height: int, device):
+    """The fixed upstream gradients (random colour, zero alpha) every raster bench backpropagates."""
+    d_color = wp.array(np.random.default_rng(1).normal(size=(height, width, 3)).astype(np.float32),
+                       dtype=wp.vec3, device=device)
+    return d_color, wp.zeros((height, width), dtype=float, device=device)
+
+
 def _timed(fn, repeats: int) -> float:
     wp.synchronize()
     t0 = time.perf_counter()
@@ -61,9 +68,7 @@ def main() -> None:
     device = wp.get_device(args.device)
     params, cam = scene(args.gaussians, args.width, args.height)
     g = Gaussians.from_numpy(**params, device=device)
-    d_color = wp.array(np.random.default_rng(1).normal(size=(args.height, args.width, 3)).astype(np.float32),
-                       dtype=wp.vec3, device=device)
-    d_alpha = wp.zeros((args.height, args.width), dtype=float, device=device)
+    d_color, d_alpha = output_gradients(args.width, args.height, device)
     with wp.ScopedDevice(device):
         # Warm-up compiles/loads every kernel.
         render_backward(render(g, cam), d_color, d_alpha)
