@@ -132,7 +132,7 @@ def _material(scale_e: float = 1.0):
 
 def _attachment(garment):
     a = garment.attachment
-    return (a.vertex_ids, a.body_faces, a.barycentric)
+    return (a.vertex_ids, a.body_faces, a.barycentric, a.normal_offset)
 
 
 def _scene(body, garment, frames, material=None, **kw) -> Scene:
@@ -403,16 +403,21 @@ CASES: dict[str, StressCase] = {c.name: c for c in [
 
 def attachment_gap(scene: Scene):
     """(max distance [m], garment vertex) between the attached vertices' start positions and where
-    simulate_garment puts them: on their body triangle at the barycentric coordinates. The
-    solver's attachment has no normal offset, so a band bound with a large offset (the capture's
-    Attachment.normal_offset) is snapped onto the body in the first substep."""
+    simulate_garment puts them: on their body triangle at the barycentric coordinates, plus the
+    normal offset where the attachment carries one (a fourth array). A large gap means the band
+    is snapped somewhere else in the first substep."""
     import numpy as np
 
     if scene.attachment is None or len(scene.attachment[0]) == 0:
         return 0.0, None
-    ids, tris, bary = (np.asarray(a) for a in scene.attachment)
+    ids, tris, bary = (np.asarray(a) for a in scene.attachment[:3])
     body_x = np.asarray(scene.body_frames[0])
-    placed = np.einsum("ak,akc->ac", bary, body_x[np.asarray(scene.body_faces)[tris]])
+    corners = body_x[np.asarray(scene.body_faces)[tris]]
+    placed = np.einsum("ak,akc->ac", bary, corners)
+    if len(scene.attachment) > 3:
+        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-20)
+        placed = placed + np.asarray(scene.attachment[3], dtype=np.float64)[:, None] * normal
     start = np.asarray(scene.rest if scene.initial is None else scene.initial)[ids]
     gap = np.linalg.norm(placed - start, axis=1)
     i = int(np.argmax(gap))
@@ -423,9 +428,9 @@ def attachment_warnings(scene: Scene, settings: Settings, facts: dict) -> list[s
     gap, vertex = attachment_gap(scene)
     facts["attachment_gap_m"] = gap
     if gap > 0.5 * settings.dx:
-        return [f"the solver snaps attached vertex {vertex} by {gap * 100:.1f} cm (> dx/2) onto its body "
-                "triangle in the first substep: the garment's attachment has a normal offset that "
-                "simulate_garment's attachment does not take"]
+        return [f"the solver moves attached vertex {vertex} by {gap * 100:.1f} cm (> dx/2) in the first "
+                "substep: its start position is not where its attachment (body triangle, barycentric "
+                "coordinates, normal offset) puts it"]
     return []
 
 MAX_LISTED_FAILURES = 20

@@ -190,11 +190,11 @@ def test_full_scale_scenes_are_the_hard_cases_they_claim():
 
 
 def test_attachment_gap_is_measured_and_warned():
-    """Where the solver would snap the band (the attachment's normal offset is not in its API),
-    the case says so."""
+    """Where the solver would move the band in the first substep (its start position is not where
+    the attachment, normal offset included, puts it), the case says so."""
     scene = CASES["soft_e"].build(CI, 1)
     gap, _ = stress.attachment_gap(scene)
-    assert gap < 0.01  # the default mannequin's skirt band sits ~4 mm off the body
+    assert gap < 1e-4  # with its normal offset the band starts exactly where the solver holds it
     facts = {}
     assert stress.attachment_warnings(scene, CI, facts) == [] and facts["attachment_gap_m"] == gap
     ids = scene.attachment[0]
