@@ -199,8 +199,10 @@ def main():
     ap.add_argument("--frames", type=int, default=8, help="simulated frames (the first --warmup are not timed)")
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
-    ap.add_argument("--skip", default="", help="comma list of parts to skip: dense,profile,fit,raster,agreement")
+    ap.add_argument("--skip", default="", help="comma list of parts to skip: variants,dense,profile,fit,raster,agreement")
     ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
+    ap.add_argument("--variants", default="stencil_lanes=1;stencil_lanes=3;stencil_lanes=27;collider_sample_spacing=1.0",
+                    help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
 
@@ -242,6 +244,27 @@ def main():
     rec["sim_ms_per_frame"] = box["sim_ms_per_frame"]
     rec["substeps_taken"] = int(max(r.substeps))
     print("box", json.dumps(box), flush=True)
+
+    # 1b. solver settings timed side by side against the default on the same scene, same run
+    variants = [v for v in args.variants.split(";") if v.strip()]
+    if variants and "variants" not in skip:
+        from solver.mpm import SolverConfig
+
+        sweep = []
+        for spec in variants:
+            kwargs = {key.strip(): float(val) if "." in val else int(val)
+                      for key, val in (item.split("=") for item in spec.split(","))}
+            cfg = SolverConfig(**kwargs)
+            simulate(dress, dx, substeps, dev, 1, config=cfg)
+            rv = simulate(dress, dx, substeps, dev, min(n_frames, warm + 4), config=cfg)
+            st = frame_stats(rv, warm)
+            k = rv.positions.shape[1]
+            sweep.append({"config": kwargs, "sim_ms_per_frame": st["sim_ms_per_frame"],
+                          "substep_loop_ms_per_frame": st["substep_loop_ms_per_frame"], "success": st["success"],
+                          "collider_samples_splatted_max": st["collider_samples_splatted_max"], "frames": k - 1,
+                          "max_vertex_diff_vs_default_m": float(np.abs(rv.positions - r.positions[:, :k]).max())})
+            print("variant", json.dumps(sweep[-1]), flush=True)
+        rec["variants"] = sweep
 
     # 2. floor from bytes moved per substep
     bw = args.hbm_gbps * 1e9 if args.hbm_gbps else next((b for name, b in HBM if name in (dev.name or "")), 3.35e12)

@@ -13,7 +13,10 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def git_rev() -> str:
-    """Short HEAD revision, with "+dirty" when tracked files differ from it (a run of uncommitted code)."""
+    """Short HEAD revision, with "+dirty" when tracked files differ from it (a run of uncommitted code).
+    AVATARBAKE_GIT_REV overrides it where the tree was copied without its .git (the GPU machine)."""
+    if os.environ.get("AVATARBAKE_GIT_REV"):
+        return os.environ["AVATARBAKE_GIT_REV"]
     here = Path(__file__).parent
     try:
         rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import bspline_weights, node_index, stencil_base
+from .kernels import bspline_weights, node_index, stencil_base, stencil_offset
 
 
 # --------------------------------------------------------------------------- host helpers
@@ -236,6 +236,8 @@ def advance_body(body_x: wp.array(dtype=wp.vec3), body_v: wp.array(dtype=wp.vec3
 def splat_to_massed_nodes(
     b: int,
     local: wp.vec3,
+    lane: int,
+    lanes: int,
     dims: wp.vec3i,
     grid_mass: wp.array(dtype=float),
     mult: float,
@@ -246,19 +248,18 @@ def splat_to_massed_nodes(
     normal_sum: wp.array(dtype=wp.vec3),
 ):
     """Add w mult, w mult vel and w nrm (w: B-spline weight of the point at grid coordinate
-    `local`) to the stencil nodes of instance b's grid that hold garment mass."""
+    `local`) to this lane's stencil nodes of instance b's grid that hold garment mass."""
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0 and grid_mass[n] > 0.0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    wp.atomic_add(weight_sum, n, w * mult)
-                    wp.atomic_add(velocity_sum, n, (w * mult) * vel)
-                    wp.atomic_add(normal_sum, n, w * nrm)
+    for q in range(lane, 27, lanes):
+        o = stencil_offset(q)
+        n = node_index(b, base, o[0], o[1], o[2], dims)
+        if n >= 0 and grid_mass[n] > 0.0:
+            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
+            wp.atomic_add(weight_sum, n, w * mult)
+            wp.atomic_add(velocity_sum, n, (w * mult) * vel)
+            wp.atomic_add(normal_sum, n, w * nrm)
 
 
 @wp.func
@@ -323,7 +324,7 @@ def splat_body_samples(
     if ln < 1.0e-20:
         return  # zero-area body face: no direction to push along
     nrm = nrm / ln
-    splat_to_massed_nodes(b, (p - origin[b]) / dx, dims, grid_mass, 1.0, vel, nrm, weight_sum, velocity_sum, normal_sum)
+    splat_to_massed_nodes(b, (p - origin[b]) / dx, 0, 1, dims, grid_mass, 1.0, vel, nrm, weight_sum, velocity_sum, normal_sum)
 
 
 @wp.func
@@ -354,16 +355,20 @@ def splat_merged_samples(
     dims: wp.vec3i,
     dx: float,
     n_samples: int,
+    lanes: int,
     grid_mass: wp.array(dtype=float),
     weight_sum: wp.array(dtype=float),
     velocity_sum: wp.array(dtype=wp.vec3),
     normal_sum: wp.array(dtype=wp.vec3),
 ):
     """splat_body_samples for merged samples (merge_samples): weight k, normal sum of k faces;
-    thread a of instance b splats sample active[a] (a < n_active[0]); n_samples = launch width."""
+    the `lanes` threads of slot a of instance b splat sample active[a] (a < n_active[0]);
+    n_samples = launch width in slots."""
     tid = wp.tid()
-    b = tid // n_samples
-    a = tid - b * n_samples
+    slot = tid // lanes
+    lane = tid - slot * lanes
+    b = slot // n_samples
+    a = slot - b * n_samples
     if a >= n_active[0]:
         return  # launched over the whole set (CUDA: graph-stable); only the first n_active count
     s = active[a]
@@ -372,16 +377,15 @@ def splat_merged_samples(
     p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
     local = (p - origin[b]) / dx
     base = stencil_base(local)
-    # nothing to do unless some stencil node holds garment mass (most samples of a thin shell's
-    # box): test that before the face normals, the costly part
+    # nothing to do unless some of this lane's stencil nodes hold garment mass (most samples of a
+    # thin shell's box): test that before the face normals, the costly part
     touched = int(0)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    if grid_mass[n] > 0.0:
-                        touched = 1
+    for q in range(lane, 27, lanes):
+        o = stencil_offset(q)
+        n = node_index(b, base, o[0], o[1], o[2], dims)
+        if n >= 0:
+            if grid_mass[n] > 0.0:
+                touched = 1
     if touched == 0:
         return
     acc = wp.vec4(0.0)
@@ -392,7 +396,7 @@ def splat_merged_samples(
         return
     nrm = wp.vec3(acc[0], acc[1], acc[2])
     vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
-    splat_to_massed_nodes(b, local, dims, grid_mass, mult, vel, nrm, weight_sum, velocity_sum, normal_sum)
+    splat_to_massed_nodes(b, local, lane, lanes, dims, grid_mass, mult, vel, nrm, weight_sum, velocity_sum, normal_sum)
 
 
 @wp.kernel
@@ -426,14 +430,17 @@ def splat_attachment(
     dx: float,
     n_verts: int,
     n_att: int,
+    lanes: int,
     att_weight: wp.array(dtype=float),
     att_velocity: wp.array(dtype=wp.vec3),
 ):
     """Nodes in an attached vertex's stencil collect the body velocity at that vertex, weighted by
     the vertex's mass share of the node (so update_nodes can tell band nodes from cloth nodes)."""
     tid = wp.tid()
-    b = tid // n_att
-    a = tid - b * n_att
+    slot = tid // lanes
+    lane = tid - slot * lanes
+    b = slot // n_att
+    a = slot - b * n_att
     f = body_faces[att_tri[a]]
     bc = att_bary[a]
     vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
@@ -443,14 +450,13 @@ def splat_attachment(
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k] * m
-                    wp.atomic_add(att_weight, n, w)
-                    wp.atomic_add(att_velocity, n, w * vel)
+    for q in range(lane, 27, lanes):
+        o = stencil_offset(q)
+        n = node_index(b, base, o[0], o[1], o[2], dims)
+        if n >= 0:
+            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]] * m
+            wp.atomic_add(att_weight, n, w)
+            wp.atomic_add(att_velocity, n, w * vel)
 
 
 @wp.kernel
@@ -460,40 +466,6 @@ def apply_attachment(att_weight: wp.array(dtype=float), att_velocity: wp.array(d
     w = att_weight[n]
     if w > 0.0:
         grid_v[n] = att_velocity[n] / w
-
-
-@wp.kernel
-def follow_attachment(
-    att_vertex: wp.array(dtype=int),
-    att_tri: wp.array(dtype=int),
-    att_bary: wp.array(dtype=wp.vec3),
-    att_offset: wp.array(dtype=float),
-    body_faces: wp.array(dtype=wp.vec3i),
-    body_x: wp.array(dtype=wp.vec3),
-    body_v: wp.array(dtype=wp.vec3),
-    dt: float,
-    n_verts: int,
-    n_att: int,
-    x_out: wp.array(dtype=wp.vec3),
-    v_out: wp.array(dtype=wp.vec3),
-):
-    """Attached vertices ride their body triangle, ``att_offset`` metres along its unit normal
-    (a waistband sits on the skin, not in it): position at the end of the step, body velocity."""
-    tid = wp.tid()
-    b = tid // n_att
-    a = tid - b * n_att
-    f = body_faces[att_tri[a]]
-    bc = att_bary[a]
-    vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
-    x0 = body_x[f[0]] + dt * body_v[f[0]]
-    x1 = body_x[f[1]] + dt * body_v[f[1]]
-    x2 = body_x[f[2]] + dt * body_v[f[2]]
-    n = wp.cross(x1 - x0, x2 - x0)
-    length = wp.length(n)
-    normal = wp.where(length > 1.0e-20, n / length, wp.vec3(0.0))
-    p = b * n_verts + att_vertex[a]
-    x_out[p] = bc[0] * x0 + bc[1] * x1 + bc[2] * x2 + att_offset[a] * normal
-    v_out[p] = vel
 
 
 @wp.func

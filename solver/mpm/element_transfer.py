@@ -1,8 +1,9 @@
-"""Optional momentum of element particles (Jiang et al. 2017 give them mass; see SolverConfig)."""
+"""P2G of the element particles: their normal-column stress, and optionally their momentum
+(Jiang et al. 2017 give them mass; see SolverConfig.element_momentum)."""
 
 import warp as wp
 
-from .kernels import bspline_weights, node_index, stencil_base
+from .kernels import APIC_SCALE, bspline_weights, node_index, stencil_base, stencil_offset
 
 
 @wp.func
@@ -20,7 +21,7 @@ def element_velocity_gradient(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3
 
 
 @wp.kernel
-def p2g_element_momentum(
+def p2g_elements(
     x: wp.array(dtype=wp.vec3),
     v: wp.array(dtype=wp.vec3),
     faces: wp.array(dtype=wp.vec3i),
@@ -28,37 +29,54 @@ def p2g_element_momentum(
     elem_x: wp.array(dtype=wp.vec3),
     elem_v: wp.array(dtype=wp.vec3),
     elem_mass: wp.array(dtype=float),
+    d3: wp.array(dtype=wp.vec3),
+    normal_stress: wp.array(dtype=wp.vec3),
+    carry_momentum: int,
     origin: wp.array(dtype=wp.vec3),
     dims: wp.vec3i,
     dx: float,
+    dt: float,
     n_tris: int,
+    lanes: int,
     grid_mass: wp.array(dtype=float),
     grid_momentum: wp.array(dtype=wp.vec3),
 ):
-    """APIC transfer of the element particle's mass, vertex-mean velocity and FEM velocity gradient.
+    """Each element particle adds -dt dPsi/dd3 (grad w . d3) to its stencil nodes' momentum and,
+    with carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity
+    gradient (one atomic per node for both).
 
-    Gives every node in an element's stress stencil inertia, so the normal-column stress never
-    acts on a node that only a far vertex's B-spline tail reaches. The affine part keeps the
-    transfer from damping linear velocity fields (a PIC element would add a dt-dependent viscosity).
+    The element momentum gives every node in an element's stress stencil inertia, so the
+    normal-column stress never acts on a node that only a far vertex's B-spline tail reaches. The
+    affine part keeps the transfer from damping linear velocity fields (a PIC element would add a
+    dt-dependent viscosity).
     """
-    e = wp.tid()
+    tid = wp.tid()
+    e = tid // lanes
+    lane = tid - e * lanes
     b = e // n_tris
-    f = faces[e - b * n_tris]
-    i0 = b * n_verts + f[0]
-    i1 = b * n_verts + f[1]
-    i2 = b * n_verts + f[2]
-    c = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
+    m = float(0.0)
+    ve = wp.vec3(0.0)
+    c = wp.mat33(0.0)
+    if carry_momentum != 0:
+        f = faces[e - b * n_tris]
+        i0 = b * n_verts + f[0]
+        i1 = b * n_verts + f[1]
+        i2 = b * n_verts + f[2]
+        c = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
+        m = elem_mass[e]
+        ve = elem_v[e]
     local = (elem_x[e] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    m = elem_mass[e]
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    wp.atomic_add(grid_mass, n, w * m)
-                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
-                    wp.atomic_add(grid_momentum, n, (w * m) * (elem_v[e] + c * dpos))
+    s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
+    normal = d3[e]
+    for q in range(lane, 27, lanes):
+        o = stencil_offset(q)
+        n = node_index(b, base, o[0], o[1], o[2], dims)
+        if n >= 0:
+            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
+            dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
+            if carry_momentum != 0:
+                wp.atomic_add(grid_mass, n, w * m)
+            wp.atomic_add(grid_momentum, n, (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s)

@@ -242,6 +242,18 @@ def eval_pk1(
 # --------------------------------------------------------------------------- transfers
 
 
+@wp.func
+def stencil_offset(q: int) -> wp.vec3i:
+    """Node q (0..26) of the 3x3x3 stencil, in the order of three nested i, j, k loops."""
+    return wp.vec3i(q // 9, (q // 3) % 3, q % 3)
+
+
+# Scatter kernels (P2G, splats) take `lanes`: that many threads share one particle's 27 stencil
+# nodes (thread `lane` does nodes lane, lane + lanes, ...). On a GPU a cloth's 10-20k particles
+# fill a few percent of the card, and 27 serial atomics per thread leave it waiting on latency;
+# lanes > 1 spreads them over more threads. lanes = 1 is the plain loop (the CPU's choice).
+
+
 @wp.kernel
 def p2g_vertices(
     x: wp.array(dtype=wp.vec3),
@@ -254,11 +266,14 @@ def p2g_vertices(
     dx: float,
     dt: float,
     n_verts: int,
+    lanes: int,
     grid_mass: wp.array(dtype=float),
     grid_momentum: wp.array(dtype=wp.vec3),
 ):
     """APIC P2G of vertex mass and momentum, plus the impulse of the Lagrangian in-plane force."""
-    p = wp.tid()
+    tid = wp.tid()
+    p = tid // lanes
+    lane = tid - p * lanes
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
     base = stencil_base(local)
@@ -266,45 +281,14 @@ def p2g_vertices(
     wts = bspline_weights(fx)
     m = mass[p]
     impulse = dt * force[p]
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
-                    wp.atomic_add(grid_mass, n, w * m)
-                    wp.atomic_add(grid_momentum, n, w * (m * (v[p] + affine[p] * dpos) + impulse))
-
-
-@wp.kernel
-def p2g_element_stress(
-    elem_x: wp.array(dtype=wp.vec3),
-    d3: wp.array(dtype=wp.vec3),
-    normal_stress: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    dt: float,
-    n_tris: int,
-    grid_momentum: wp.array(dtype=wp.vec3),
-):
-    """Element particles carry no momentum: they add -dt dPsi/dd3 (grad w . d3) to the nodes."""
-    e = wp.tid()
-    b = e // n_tris
-    local = (elem_x[e] - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
-                    wp.atomic_add(grid_momentum, n, (w * wp.dot(d3[e], dpos)) * s)
+    for q in range(lane, 27, lanes):
+        o = stencil_offset(q)
+        n = node_index(b, base, o[0], o[1], o[2], dims)
+        if n >= 0:
+            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
+            dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
+            wp.atomic_add(grid_mass, n, w * m)
+            wp.atomic_add(grid_momentum, n, w * (m * (v[p] + affine[p] * dpos) + impulse))
 
 
 @wp.kernel
@@ -324,6 +308,27 @@ def grid_velocity(
     grid_v[n] = v
 
 
+@wp.func
+def attached_position(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dtype=wp.vec3), body_v: wp.array(dtype=wp.vec3),
+                      tri: int, bc: wp.vec3, offset: float, dt: float) -> wp.vec3:
+    """Where an attached vertex sits at the end of a substep: on its body triangle (advanced by
+    dt), `offset` metres along the triangle's unit normal (a waistband sits on the skin, not in it)."""
+    f = body_faces[tri]
+    x0 = body_x[f[0]] + dt * body_v[f[0]]
+    x1 = body_x[f[1]] + dt * body_v[f[1]]
+    x2 = body_x[f[2]] + dt * body_v[f[2]]
+    nrm = wp.cross(x1 - x0, x2 - x0)
+    length = wp.length(nrm)
+    unit = wp.where(length > 1.0e-20, nrm / length, wp.vec3(0.0))
+    return bc[0] * x0 + bc[1] * x1 + bc[2] * x2 + offset * unit
+
+
+@wp.func
+def attached_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtype=wp.vec3), tri: int, bc: wp.vec3) -> wp.vec3:
+    f = body_faces[tri]
+    return bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
+
+
 @wp.kernel
 def g2p_vertices(
     x: wp.array(dtype=wp.vec3),
@@ -335,12 +340,22 @@ def g2p_vertices(
     dt: float,
     v_max: float,
     n_verts: int,
+    follow_body: int,
+    vertex_att: wp.array(dtype=int),
+    att_tri: wp.array(dtype=int),
+    att_bary: wp.array(dtype=wp.vec3),
+    att_offset: wp.array(dtype=float),
+    body_faces: wp.array(dtype=wp.vec3i),
+    body_x: wp.array(dtype=wp.vec3),
+    body_v: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
     affine_out: wp.array(dtype=wp.mat33),
     fault: wp.array(dtype=int),
 ):
-    """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead)."""
+    """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead).
+    With follow_body, attached vertices (vertex_att >= 0) then ride their body triangle: grid C,
+    body position and velocity (one launch instead of a G2P and an attachment pass)."""
     p = wp.tid()
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
@@ -365,18 +380,24 @@ def g2p_vertices(
     if outside != 0:
         wp.atomic_or(fault, b, 4)
     speed = wp.length(v)
+    x_new = x[p]
     if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
         wp.atomic_or(fault, b, 1)
-        x_out[p] = x[p]
-        v_out[p] = wp.vec3(0.0)
-        affine_out[p] = wp.mat33(0.0)
-        return
-    if speed > v_max:
-        # Keep the particle inside its B-spline support; counts as a CFL violation.
-        wp.atomic_or(fault, b, 2)
-        v = v * (v_max / speed)
+        v = wp.vec3(0.0)
         c = wp.mat33(0.0)
-    x_out[p] = x[p] + dt * v
+    else:
+        if speed > v_max:
+            # Keep the particle inside its B-spline support; counts as a CFL violation.
+            wp.atomic_or(fault, b, 2)
+            v = v * (v_max / speed)
+            c = wp.mat33(0.0)
+        x_new = x[p] + dt * v
+    if follow_body != 0:
+        a = vertex_att[p - b * n_verts]
+        if a >= 0:
+            x_new = attached_position(body_faces, body_x, body_v, att_tri[a], att_bary[a], att_offset[a], dt)
+            v = attached_velocity(body_faces, body_v, att_tri[a], att_bary[a])
+    x_out[p] = x_new
     v_out[p] = v
     affine_out[p] = c
 

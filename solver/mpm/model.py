@@ -43,6 +43,7 @@ class Model:
     att_tri: wp.array
     att_bary: wp.array
     att_offset: wp.array
+    vertex_att: wp.array  # (V,) int: index into the att_* arrays, -1 for a free vertex
     n_att: int
     body_faces: wp.array
     n_body_faces: int
@@ -225,6 +226,10 @@ def build_model(
     body_faces = np.zeros((0, 3), np.int32) if body_faces is None else np.asarray(body_faces, dtype=np.int32).reshape(-1, 3)
     if att_t.size and (body_faces.shape[0] == 0 or att_t.max() >= body_faces.shape[0]):
         raise ValueError("attachment refers to a body triangle that does not exist")
+    if att_v.size and (att_v.min() < 0 or att_v.max() >= n_v):
+        raise ValueError("attachment refers to a garment vertex that does not exist")
+    vertex_att = np.full(n_v, -1, np.int32)  # per garment vertex: its attachment entry, -1 = free
+    vertex_att[att_v] = np.arange(att_v.size, dtype=np.int32)
 
     rinv_all, vol_all, mass_all, emass_all, rest_all, edge_len_all = [], [], [], [], [], []
     param_all = {k: [] for k in ("mu", "lam", "gamma", "kappa", "friction", "isotropic")}
@@ -283,6 +288,7 @@ def build_model(
         att_tri=arr(att_t, int),
         att_bary=arr(att_b, wp.vec3),
         att_offset=arr(att_o, float),
+        vertex_att=arr(vertex_att, int),
         n_att=int(att_v.size),
         body_faces=arr(body_faces, wp.vec3i),
         n_body_faces=int(body_faces.shape[0]),

@@ -242,8 +242,9 @@ def simulate_garment(
     )
     # the run's collider samples, laid and merged once (per frame: only the selection near the garment)
     samples = None
-    if cfg.merge_samples and col.BodySamples.fits(model.body_faces_np, frames, dx):
-        samples = col.BodySamples(model.body_faces_np, frames, dx, device)
+    spacing = cfg.collider_sample_spacing
+    if cfg.merge_samples and col.BodySamples.fits(model.body_faces_np, frames, dx, spacing):
+        samples = col.BodySamples(model.body_faces_np, frames, dx, device, spacing)
         control.sample_face, control.sample_bary = samples.sample_face, samples.sample_bary
         control.group_start, control.group_faces = samples.group_start, samples.group_faces
         control.active, control.n_active, control.sample_capacity = samples.active, samples.n_active, samples.size
@@ -347,7 +348,7 @@ def simulate_garment(
             box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
             fids = col.cull_faces(bx0, frames[n + 1], model.body_faces_np, box_lo, box_hi)
             anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
-            sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, lo=box_lo - travel, hi=box_hi + travel)
+            sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, spacing, lo=box_lo - travel, hi=box_hi + travel)
             n_samples_raw[n] = sf.size
             if cfg.cull_samples and sf.size:
                 pts = np.einsum("si,sij->sj", sb, bx0[model.body_faces_np[sf]])

@@ -50,6 +50,13 @@ class SolverConfig:
     # (full-scale stress fast_spin: 7.4x rest; docs/solver.md). Nodes dominated by the band keep
     # the override (a clean pinned boundary: the hanging-strip convergence tests need it).
     attachment_override_share: float = 0.5
+    # Threads that share one particle's 27-node scatter (P2G, collider and attachment splats; see
+    # kernels.py). None = per device: CPU 1 (the plain loop; its threads run one after another),
+    # CUDA 9 (bench_gpu.py's --lanes sweep measures 1/3/9/27).
+    stencil_lanes: int | None = None
+    # Largest distance between neighbouring body collider samples along a face edge, in dx: a
+    # face longer than this splats several samples (collider.face_samples).
+    collider_sample_spacing: float = 0.5
 
 
 class MPMSolver:
@@ -65,6 +72,10 @@ class MPMSolver:
         cuda = wp.get_device(self.device).is_cuda
         self.margin_cells = int(self.config.margin_cells if self.config.margin_cells is not None else (6 if cuda else 3))
         self.recenter_every = int(self.config.recenter_every if self.config.recenter_every is not None else (10 if cuda else 2))
+        self.lanes = int(self.config.stencil_lanes if self.config.stencil_lanes is not None else (9 if cuda else 1))
+        if not 1 <= self.lanes <= 27:
+            raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
+        self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
         self.bounds_lo = wp.zeros((b, 3), dtype=float, device=self.device)
@@ -212,25 +223,18 @@ class MPMSolver:
             )
         wp.launch(
             k.p2g_vertices,
-            dim=m.n_instances * m.n_verts,
-            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, self.origin, dims, self.dx, dt, m.n_verts],
+            dim=m.n_instances * m.n_verts * self.lanes,
+            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, self.origin, dims, self.dx, dt, m.n_verts, self.lanes],
             outputs=[self.grid_mass, self.grid_momentum],
             device=dev,
         )
-        if m.n_tris and self.config.element_momentum:
-            wp.launch(
-                et.p2g_element_momentum,
-                dim=m.n_instances * m.n_tris,
-                inputs=[state.x, state.v, m.faces, m.n_verts, state.elem_x, state.elem_v, m.elem_mass, self.origin, dims, self.dx, m.n_tris],
-                outputs=[self.grid_mass, self.grid_momentum],
-                device=dev,
-            )
         if m.n_tris:
             wp.launch(
-                k.p2g_element_stress,
-                dim=m.n_instances * m.n_tris,
-                inputs=[state.elem_x, state.d3, self.normal_stress, self.origin, dims, self.dx, dt, m.n_tris],
-                outputs=[self.grid_momentum],
+                et.p2g_elements,
+                dim=m.n_instances * m.n_tris * self.lanes,
+                inputs=[state.x, state.v, m.faces, m.n_verts, state.elem_x, state.elem_v, m.elem_mass, state.d3, self.normal_stress,
+                        int(self.config.element_momentum), self.origin, dims, self.dx, dt, m.n_tris, self.lanes],
+                outputs=[self.grid_mass, self.grid_momentum],
                 device=dev,
             )
 
@@ -251,10 +255,10 @@ class MPMSolver:
                 width = control.sample_capacity if (self._cuda and control.sample_capacity) else control.n_samples
                 wp.launch(
                     col.splat_merged_samples,
-                    dim=m.n_instances * width,
+                    dim=m.n_instances * width * self.lanes,
                     inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
                             control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, width,
-                            self.grid_mass],
+                            self.lanes, self.grid_mass],
                     outputs=[self.col_weight, self.col_velocity, self.col_normal],
                     device=dev,
                 )
@@ -269,8 +273,9 @@ class MPMSolver:
         if control is not None and m.n_att:
             wp.launch(
                 col.splat_attachment,
-                dim=m.n_instances * m.n_att,
-                inputs=[state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_v, self.origin, dims, self.dx, m.n_verts, m.n_att],
+                dim=m.n_instances * m.n_att * self.lanes,
+                inputs=[state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_v, self.origin, dims, self.dx,
+                        m.n_verts, m.n_att, self.lanes],
                 outputs=[self.att_weight, self.att_velocity],
                 device=dev,
             )
@@ -288,21 +293,17 @@ class MPMSolver:
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         v_max = self.dx / max(dt, 1e-30)  # beyond this a particle leaves its B-spline support
+        follow = bool(m.n_att and control is not None)
+        body_x = control.body_x if follow else self._no_body_x
+        body_v = control.body_v if follow else self._no_body_x
         wp.launch(
             k.g2p_vertices,
             dim=m.n_instances * m.n_verts,
-            inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts],
+            inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
+                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v],
             outputs=[state_out.x, state_out.v, state_out.affine, self.fault],
             device=dev,
         )
-        if m.n_att and control is not None:
-            wp.launch(
-                col.follow_attachment,
-                dim=m.n_instances * m.n_att,
-                inputs=[m.att_vertex, m.att_tri, m.att_bary, m.att_offset, m.body_faces, control.body_x, control.body_v, dt, m.n_verts, m.n_att],
-                outputs=[state_out.x, state_out.v],
-                device=dev,
-            )
         if m.n_tris:
             wp.launch(
                 k.update_elements,

@@ -45,8 +45,9 @@ def test_merged_samples_splat_the_same_sums():
         kern = col.splat_merged_samples if merged else col.splat_body_samples
         ins = ([ctl.sample_face, ctl.sample_bary, ctl.group_start, ctl.group_faces, ctl.active, ctl.n_active] if merged
                else [ctl.sample_face, ctl.sample_bary])
+        lanes = [1] if merged else []
         wp.launch(kern, dim=ctl.n_samples, inputs=ins + [model.body_faces, ctl.body_x, ctl.body_v, solver.origin, wp.vec3i(*solver.dims),
-                                                         solver.dx, ctl.n_samples, solver.grid_mass],
+                                                         solver.dx, ctl.n_samples] + lanes + [solver.grid_mass],
                   outputs=[solver.col_weight, solver.col_velocity, solver.col_normal])
         out.append([a.numpy().copy() for a in (solver.col_weight, solver.col_velocity, solver.col_normal)])
     for a, b in zip(*out):
@@ -70,6 +71,28 @@ def test_culled_merged_fused_step_equals_plain_path():
     assert fast.success.all() and plain.success.all()
     assert max(fast.timing["collider_samples_splatted"]) < max(plain.timing["collider_samples_splatted"])
     np.testing.assert_allclose(fast.positions, plain.positions, atol=1e-5)
+
+
+def test_stencil_lanes_split_the_scatter_without_changing_it():
+    """Several threads per particle (the GPU's layout) sum the same contributions as the loop:
+    vertex and element P2G, the collider splat and the attachment splat (a sheet pinned by one
+    corner to the sphere it falls on)."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(11, 11, 0.24, 0.24, 0.11)
+    top = int(np.argmax(sv[sf].mean(axis=1)[:, 1]))
+    pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
+    attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
+
+    def run(lanes):
+        return simulate_garment(v, f, attachment, sf, static_frames(sv, 6), 25.0, CLOTH, 0.025, 10,
+                                config=SolverConfig(margin_cells=4, stencil_lanes=lanes))
+
+    one = run(1)
+    assert one.success.all()
+    for lanes in (4, 27):
+        split = run(lanes)
+        assert split.success.all()
+        np.testing.assert_allclose(split.positions, one.positions, atol=1e-5)
 
 
 def test_tight_cpu_box_equals_wide_box():
