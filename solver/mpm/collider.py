@@ -225,13 +225,6 @@ class BodySamples:
 # --------------------------------------------------------------------------- kernels
 
 
-@wp.kernel
-def advance_body(body_x: wp.array(dtype=wp.vec3), body_v: wp.array(dtype=wp.vec3), dt: float):
-    """Body positions move linearly inside a frame: x += dt v, v = frame difference * fps."""
-    i = wp.tid()
-    body_x[i] = body_x[i] + dt * body_v[i]
-
-
 @wp.func
 def splat_to_massed_nodes(
     b: int,

@@ -47,12 +47,23 @@ def update_nodes(
     dt: float,
     damping: float,
     override_share: float,
+    total_nodes: int,
+    body_v: wp.array(dtype=wp.vec3),
     grid_v: wp.array(dtype=wp.vec3),
+    body_x: wp.array(dtype=wp.vec3),
 ):
     """grid_velocity + project_collider + apply_attachment of the unfused step, then clear.
     att_weight is the attached vertices' B-spline-weighted mass at the node: the body velocity
-    replaces the node's when that is at least override_share of the node's mass."""
+    replaces the node's when that is at least override_share of the node's mass.
+
+    The same launch moves the body to the end of the substep (thread n < len(body_x): x += dt v):
+    the splats before it read the body at the start, the G2P after it at the end, and a substep
+    saves a launch for it."""
     n = wp.tid()
+    if n < body_x.shape[0]:
+        body_x[n] = body_x[n] + dt * body_v[n]
+    if n >= total_nodes:
+        return
     m = grid_mass[n]
     ws = col_weight[n]
     wa = att_weight[n]

@@ -309,14 +309,14 @@ def grid_velocity(
 
 
 @wp.func
-def attached_position(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dtype=wp.vec3), body_v: wp.array(dtype=wp.vec3),
-                      tri: int, bc: wp.vec3, offset: float, dt: float) -> wp.vec3:
-    """Where an attached vertex sits at the end of a substep: on its body triangle (advanced by
-    dt), `offset` metres along the triangle's unit normal (a waistband sits on the skin, not in it)."""
+def attached_position(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dtype=wp.vec3), tri: int, bc: wp.vec3,
+                      offset: float) -> wp.vec3:
+    """Where an attached vertex sits: on its body triangle, `offset` metres along the triangle's
+    unit normal (a waistband sits on the skin, not in it)."""
     f = body_faces[tri]
-    x0 = body_x[f[0]] + dt * body_v[f[0]]
-    x1 = body_x[f[1]] + dt * body_v[f[1]]
-    x2 = body_x[f[2]] + dt * body_v[f[2]]
+    x0 = body_x[f[0]]
+    x1 = body_x[f[1]]
+    x2 = body_x[f[2]]
     nrm = wp.cross(x1 - x0, x2 - x0)
     length = wp.length(nrm)
     unit = wp.where(length > 1.0e-20, nrm / length, wp.vec3(0.0))
@@ -355,7 +355,8 @@ def g2p_vertices(
 ):
     """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead).
     With follow_body, attached vertices (vertex_att >= 0) then ride their body triangle: grid C,
-    body position and velocity (one launch instead of a G2P and an attachment pass)."""
+    body position and velocity. body_x is the body at the end of the substep (update_nodes
+    advanced it)."""
     p = wp.tid()
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
@@ -395,7 +396,7 @@ def g2p_vertices(
     if follow_body != 0:
         a = vertex_att[p - b * n_verts]
         if a >= 0:
-            x_new = attached_position(body_faces, body_x, body_v, att_tri[a], att_bary[a], att_offset[a], dt)
+            x_new = attached_position(body_faces, body_x, att_tri[a], att_bary[a], att_offset[a])
             v = attached_velocity(body_faces, body_v, att_tri[a], att_bary[a])
     x_out[p] = x_new
     v_out[p] = v

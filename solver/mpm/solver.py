@@ -239,11 +239,12 @@ class MPMSolver:
             )
 
     def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
-        """Grid velocity, body collider projection, attachment override (one fused node pass).
+        """Grid velocity, body collider projection, attachment override (one fused node pass),
+        and the control's body moved by dt.
 
         The splats (body samples, attached vertices) run first; `grid.update_nodes` then does
-        v = p/m + dt g, the collider projection and the attachment override per node and zeroes
-        the node accumulators for the next substep.
+        v = p/m + dt g, the collider projection and the attachment override per node, zeroes
+        the node accumulators for the next substep and advances the body (x += dt v).
         """
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
@@ -279,12 +280,15 @@ class MPMSolver:
                 outputs=[self.att_weight, self.att_velocity],
                 device=dev,
             )
+        body_x = control.body_x if control is not None else self._no_body_x
+        body_v = control.body_v if control is not None else self._no_body_x
         wp.launch(
             gr.update_nodes,
-            dim=len(self.grid_v),
+            dim=max(len(self.grid_v), len(body_x)),
             inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity,
-                    m.body_friction, self.n_nodes, g, dt, self.config.damping, self.config.attachment_override_share],
-            outputs=[self.grid_v],
+                    m.body_friction, self.n_nodes, g, dt, self.config.damping, self.config.attachment_override_share,
+                    len(self.grid_v), body_v],
+            outputs=[self.grid_v, body_x],
             device=dev,
         )
         self._accumulators_clean = True
@@ -317,7 +321,8 @@ class MPMSolver:
             )
 
     def step(self, state_in: State, state_out: State, control: Control | None, dt: float):
-        """One substep: state_in -> state_out. The grid must have been placed (fit_grid)."""
+        """One substep: state_in -> state_out, and the control's body from t to t + dt (its
+        positions move by dt * body_v). The grid must have been placed (fit_grid)."""
         if self.n_nodes == 0:
             self.fit_grid(state_in)
         elif self.substeps_since_recenter >= self.recenter_every:
@@ -332,7 +337,7 @@ class MPMSolver:
         return max(1, self.recenter_every)
 
     def run_substeps(self, s0: State, s1: State, control: Control | None, dt: float, k: int):
-        """k substeps (step + advance_control), ping-ponging s0 -> s1 -> s0 ...; after an odd k the
+        """k substeps, ping-ponging s0 -> s1 -> s0 ...; after an odd k the
         result is in s1. Device only: no host read inside. On CUDA (config.cuda_graphs) the k
         substeps are captured once into a CUDA graph (starting with a re-centring, so every replay
         is the same launch sequence) and replayed while dt, k, the buffers and the grid are unchanged.
@@ -343,8 +348,6 @@ class MPMSolver:
             a, b = s0, s1
             for _ in range(k):
                 self.step(a, b, control, dt)
-                if control is not None:
-                    self.advance_control(control, dt)
                 a, b = b, a
             return
         # a replayed graph always starts with a re-centring (harmless right after fit_grid)
@@ -358,18 +361,12 @@ class MPMSolver:
                 a, b = s0, s1
                 for _ in range(k):
                     self.step(a, b, control, dt)
-                    if control is not None:
-                        self.advance_control(control, dt)
                     a, b = b, a
             self._graph = (key, cap.graph)
             self.graph_captures += 1
         wp.capture_launch(self._graph[1])
         self.graph_launches += 1
         self.substeps_since_recenter = k
-
-    def advance_control(self, control: Control, dt: float):
-        if len(control.body_x):
-            wp.launch(col.advance_body, dim=len(control.body_x), inputs=[control.body_x, control.body_v, dt], device=self.device)
 
     def read_faults(self, reset: bool = True) -> np.ndarray:
         f = self.fault.numpy().copy()
