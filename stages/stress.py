@@ -163,12 +163,32 @@ def start_depths(body_faces, body_x, points, device: str = "cpu"):
 # ---- the cases ----------------------------------------------------------------------------
 
 
+MIN_BURIED_SHARE = 0.02  # share of body faces inside another body part for the case to count
+
+
+def buried_faces(body_faces, body_x, device: str = "cpu") -> int:
+    """Body faces that lie inside another part of the body: a point 2 mm out along the face's
+    normal from its centroid is still inside the body (0 for a body that does not overlap itself)."""
+    import numpy as np
+
+    tri = np.asarray(body_x, np.float64)[np.asarray(body_faces)]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-20)
+    probe_points = tri.mean(axis=1) + 0.002 * normal
+    return int((start_depths(body_faces, body_x, probe_points, device) > 0.0).sum())
+
+
 def build_self_intersecting(settings: Settings, n: int) -> Scene:
     body = _body("interpenetrating", settings)
     garment = _garment(body, settings)
     motion, frames = _motion(body, "walk", n)
     scene = _scene(body, garment, frames)
-    scene.facts = _base_facts(body, garment, "walk")
+    buried = buried_faces(body.faces, frames[0], settings.device)
+    scene.facts = _base_facts(body, garment, "walk", buried_body_faces=buried,
+                              buried_body_face_share=buried / max(len(body.faces), 1))
+    if buried < MIN_BURIED_SHARE * len(body.faces):
+        scene.premise.append(f"only {buried} of {len(body.faces)} body faces lie inside another body part "
+                             f"(< {MIN_BURIED_SHARE:.0%}): the body hardly overlaps itself")
     return scene
 
 
@@ -433,6 +453,42 @@ def attachment_warnings(scene: Scene, settings: Settings, facts: dict) -> list[s
                 "coordinates, normal offset) puts it"]
     return []
 
+THREAD_DEPTH = 0.005  # [m] an edge deeper than this (or dx/2) inside the body at the start is threaded
+
+
+def threading_warnings(scene: Scene, settings: Settings, facts: dict) -> list[str]:
+    """Garment edges of the start state that pass through the body although both their ends are
+    outside it (points along each edge, winding-number depth): the garment is threaded through a
+    body part (e.g. a forearm hanging through a skirt's waist), a start no cloth can be in; when
+    that part moves it drags the threaded cloth and the edges next to it tear. Warned above
+    THREAD_DEPTH (an edge's chord over the curved body at the band's clearance sags ~1 mm into it)."""
+    import numpy as np
+
+    from solver.mpm.model import unique_edges
+
+    x = np.asarray(scene.rest if scene.initial is None else scene.initial, np.float64)
+    faces = np.asarray(scene.faces)
+    if faces.size == 0 or len(scene.body_faces) == 0:
+        facts["start_edge_depth_max_m"], facts["start_edges_through_body"] = 0.0, 0
+        return []
+    edges = unique_edges(faces)
+    t = np.linspace(0.0, 1.0, 21)
+    pts = x[edges[:, 0], None] * (1.0 - t[:, None]) + x[edges[:, 1], None] * t[:, None]
+    depth = start_depths(scene.body_faces, scene.body_frames[0], pts.reshape(-1, 3), settings.device).reshape(len(edges), len(t))
+    limit = min(THREAD_DEPTH, 0.5 * settings.dx)
+    # only edges whose two ends are outside: a vertex that starts inside is the push-out's case
+    ends_out = (depth[:, 0] <= limit) & (depth[:, -1] <= limit)
+    per_edge = np.where(ends_out, depth[:, 1:-1].max(axis=1), 0.0)
+    deepest = float(per_edge.max()) if per_edge.size else 0.0
+    through = int((per_edge > limit).sum())
+    facts["start_edge_depth_max_m"], facts["start_edges_through_body"] = deepest, through
+    if through:
+        return [f"{through} garment edge(s) pass through the body at the start (up to {deepest * 100:.1f} cm deep, "
+                f"> {limit * 100:.1f} cm) with both ends outside: the garment is threaded through a body part, "
+                "which drags it when it moves"]
+    return []
+
+
 MAX_LISTED_FAILURES = 20
 
 
@@ -458,7 +514,8 @@ def run_case(case: StressCase, settings: Settings, progress: Callable[[int, int]
 
         scene = case.build(settings, n)
         entry["facts"] = scene.facts
-        scene_warnings = list(scene.warnings) + attachment_warnings(scene, settings, entry["facts"])
+        scene_warnings = (list(scene.warnings) + attachment_warnings(scene, settings, entry["facts"])
+                          + threading_warnings(scene, settings, entry["facts"]))
         if scene_warnings:
             entry["scene_warnings"] = scene_warnings
         requested = scene.substeps if scene.substeps is not None else settings.substeps

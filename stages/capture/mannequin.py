@@ -376,8 +376,11 @@ INTERPENETRATING = BodyShape(thigh_radius=(0.105, 0.064), upperarm_radius=(0.062
 # those surfaces through each other. Degrees about z per joint; shins are counter-rotated so
 # the feet stay apart.
 _SPREAD_POSE = {"thigh_l": 10.0, "thigh_r": -10.0, "calf_l": -10.0, "calf_r": 10.0}
+# The forearms are turned out (35 degrees) so the hands do not hang through the hips: with the
+# upper arms straight down they reached the waist and pierced a skirt's band (docs/stress.md).
 _CLOSED_POSE = {"thigh_l": -8.0, "thigh_r": 8.0, "calf_l": 11.0, "calf_r": -11.0,
-                "clavicle_l": -12.0, "clavicle_r": 12.0, "upperarm_l": -40.0, "upperarm_r": 40.0}
+                "clavicle_l": -12.0, "clavicle_r": 12.0, "upperarm_l": -40.0, "upperarm_r": 40.0,
+                "lowerarm_l": 35.0, "lowerarm_r": -35.0}
 
 
 def _world_for(z_degrees: dict[str, float]) -> np.ndarray:

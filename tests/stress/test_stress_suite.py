@@ -59,6 +59,10 @@ def test_ci_suite_reports_frames_and_checks_of_every_case(suite):
     assert by["degenerate_triangles"]["facts"]["zero_area_triangles"] >= 1
     assert by["degenerate_triangles"]["facts"]["sliver_triangles"] >= 1
     assert by["self_intersecting_body"]["facts"]["body_variant"] == "interpenetrating"
+    assert by["self_intersecting_body"]["facts"]["buried_body_face_share"] >= stress.MIN_BURIED_SHARE
+    # and no case starts with the garment threaded through the body (a start no cloth can be in)
+    assert all(c["facts"]["start_edges_through_body"] == 0 for c in suite["cases"]), \
+        [(c["name"], c["facts"]["start_edges_through_body"]) for c in suite["cases"]]
 
 
 # ---- failures are reported, with frame and reason, and lower the success rate -----------
@@ -181,12 +185,34 @@ def test_full_scale_scenes_are_the_hard_cases_they_claim():
     """Build (not simulate) at "full" scale the cases whose scene depends on the scale (motion
     timing, body and garment resolution): their premises hold there too."""
     full = resolve_settings("full")
-    for name in ("fast_spin", "jump", "garment_inside", "degenerate_triangles"):
+    for name in ("self_intersecting_body", "fast_spin", "jump", "garment_inside", "degenerate_triangles"):
         case = CASES[name]
         scene = case.build(full, case.frames(full))
         assert scene.premise == [], (name, scene.premise)
         assert len(scene.body_frames) == case.frames(full) + 1
         assert scene.facts["garment_vertices"] >= 2800, name
+
+
+def test_buried_faces_tell_a_self_intersecting_body_from_a_clean_one():
+    """The self-intersecting case's premise: faces of the variant lie inside another body part
+    (thighs through each other, upper arms through the chest); none of the default body's do."""
+    variant, default = stress._body("interpenetrating", CI), stress._body("default", CI)
+    assert stress.buried_faces(default.faces, default.vertices) == 0
+    assert stress.buried_faces(variant.faces, variant.vertices) >= stress.MIN_BURIED_SHARE * len(variant.faces)
+
+
+def test_threaded_start_is_measured_and_warned():
+    """An edge through the body with both ends outside (cloth threaded on a limb) is found."""
+    scene = CASES["soft_e"].build(CI, 1)
+    facts = {}
+    assert stress.threading_warnings(scene, CI, facts) == [] and facts["start_edges_through_body"] == 0
+    body_x = np.asarray(scene.body_frames[0])
+    centre = body_x.mean(axis=0)
+    rod = np.array([centre - [0.6, 0.0, 0.0], centre + [0.6, 0.0, 0.0]])  # ends outside, middle through the torso
+    threaded = dataclasses.replace(scene, rest=rod, initial=None, faces=np.array([[0, 1, 1]]))
+    (warning,) = stress.threading_warnings(threaded, CI, facts)
+    assert facts["start_edges_through_body"] >= 1 and facts["start_edge_depth_max_m"] > 0.05
+    assert "threaded" in warning
 
 
 def test_attachment_gap_is_measured_and_warned():
