@@ -46,16 +46,24 @@ def main() -> int:
             last[0] = time.perf_counter()
             print(f"{done}/{total} {label}", flush=True)
 
-    result = run_stress_suite(cases, device=args.device, scale=args.scale, progress=progress,
-                              long_run_frames=args.long_run_frames)
-    rec = dict(benchmeta.machine(args.device), benchmark="stress", scale=args.scale,
-               bench_wall_s=round(time.perf_counter() - t0, 1), **result)
-    card = re.sub(r"[^A-Za-z0-9]+", "-", str(rec.get("card") or rec.get("cpu") or "unknown")).strip("-").lower()
+    machine = benchmeta.machine(args.device)
+    card = re.sub(r"[^A-Za-z0-9]+", "-", str(machine.get("card") or machine.get("cpu") or "unknown")).strip("-").lower()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     long = f"-long{args.long_run_frames}" if args.long_run_frames else ""
     path = out / f"stress-{args.scale}{long}-{card}.json"
-    path.write_text(json.dumps(rec, indent=2, sort_keys=True, default=str) + "\n")
+
+    def write(report, complete):
+        # rewritten after every case, so a run stopped by a time limit keeps the cases it finished
+        rec = dict(machine, benchmark="stress", scale=args.scale, complete=complete,
+                   bench_wall_s=round(time.perf_counter() - t0, 1), **report)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(rec, indent=2, sort_keys=True, default=str) + "\n")
+        tmp.replace(path)
+
+    result = run_stress_suite(cases, device=args.device, scale=args.scale, progress=progress,
+                              long_run_frames=args.long_run_frames, on_case=lambda rep: write(rep, False))
+    write(result, True)
     for c in result["cases"]:
         print(f"{c['name']:28s} {'ok' if c['ok'] else 'FAIL'} frames {c.get('frames')} {c.get('reason') or ''}")
     print("success_rate", result["success_rate"], "->", path)

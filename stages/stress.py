@@ -577,12 +577,14 @@ def resolve_settings(scale: str = "ci", device: str = "cpu", **overrides) -> Set
 def run_stress_suite(cases=None, device: str = "cpu", scale: str = "ci", progress=None, *,
                      dx: float | None = None, substeps: int | None = None, frames: int | None = None,
                      long_run_frames: int | None = None, garment: str | None = None,
-                     garment_resolution: float | None = None) -> dict:
+                     garment_resolution: float | None = None, on_case=None) -> dict:
     """Run the hard-case suite; return {"cases": [...], "success_rate": ..., settings...}.
 
     cases: None (all, in CASES order), or a list of case names and/or StressCase objects.
     scale: "ci" (small, seconds a case on CPU) or "full" (demo resolution, 1000-frame long run).
     progress(done, total, label): frames simulated so far over all cases.
+    on_case(report): after each case, the report of the cases run so far (a long run can keep
+    what it has if it is stopped); report["cases_planned"] names them all.
     The keyword overrides replace the scale's values (frames: every case but long_run).
     """
     settings = resolve_settings(scale, device, dx=dx, substeps=substeps, frames=frames,
@@ -613,6 +615,12 @@ def run_stress_suite(cases=None, device: str = "cpu", scale: str = "ci", progres
         done += case.frames(settings)
         if progress is not None:
             progress(done, total, f"{label} {'ok' if rows[-1]['ok'] else 'FAILED'}")
+        if on_case is not None:
+            on_case(_report(rows, settings, t0, device) | {"cases_planned": [c.name for c in chosen]})
+    return _report(rows, settings, t0, device)
+
+
+def _report(rows: list, settings: Settings, t0: float, device: str) -> dict:
     n_ok = sum(1 for r in rows if r["ok"])
     return {
         "cases": rows,

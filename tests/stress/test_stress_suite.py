@@ -80,8 +80,12 @@ def _deep_inside(settings, n):
 
 def test_injected_failure_is_reported_with_frame_and_reason():
     bad = StressCase("deep_inside", "garment 10 cm inside the body, no push-out", _deep_inside, 2, 2)
-    report = run_stress_suite(["soft_e", bad], frames=2)
+    partial = []
+    report = run_stress_suite(["soft_e", bad], frames=2, on_case=partial.append)
     good, failed = report["cases"]
+    # after each case, the report so far (a stopped long run keeps what it finished)
+    assert [p["n_cases"] for p in partial] == [1, 2] and partial[0]["success_rate"] == 1.0
+    assert partial[0]["cases_planned"] == ["soft_e", "deep_inside"]
     assert good["ok"] and good["name"] == "soft_e"
     assert not failed["ok"] and failed["name"] == "deep_inside"
     assert failed["failed_frame"] == 0
