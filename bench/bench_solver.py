@@ -7,6 +7,8 @@
     (solver.metrics.chamfer_x1e3, mean over the simulated frames) against the finest setting.
 (b) scaling: the garment at 1x, 2x, 4x its vertex count, and the scene's extent doubled (a second
     body 4 m away as an extra collider): time and grid memory follow the garment, not the scene.
+(c) collider sample spacing (SolverConfig.collider_sample_spacing, in dx) at dx 0.02: time and
+    CD x 1e3 against the same finest setting as (a).
 
 Writes bench/results/solver-<device>.json (bench/benchmeta.py). Times: `sim_ms_per_frame` is wall
 clock per simulated frame; `cpu_ms_per_frame` is the CPU time of the simulating thread (Warp's
@@ -39,7 +41,7 @@ def demo_scene(resolution=DEMO["garment_resolution"], n_frames=5, clip="test"):
     g = scene.garment if resolution == DEMO["garment_resolution"] else make_garment(DEMO["garment"], scene.body, resolution=resolution)
     sl = scene.clip_frames(clip)
     frames = scene.body_frames[sl][:n_frames]
-    att = (g.attachment.vertex_ids, g.attachment.body_faces, g.attachment.barycentric)
+    att = (g.attachment.vertex_ids, g.attachment.body_faces, g.attachment.barycentric, g.attachment.normal_offset)
     return dict(vertices=g.vertices, faces=g.faces, attachment=att, body_faces=scene.body.faces,
                 body_frames=frames, fps=scene.fps)
 
@@ -80,23 +82,44 @@ def run(scene, dx, substeps, device, **kw):
     return rec, r
 
 
-def speed_error(device, n_frames, quick):
-    from solver.metrics import chamfer_x1e3
-
+def reference(device, n_frames):
     scene = demo_scene(n_frames=n_frames + 1)
-    faces = scene["faces"]
     ref_rec, ref = run(scene, FINEST["dx"], FINEST["substeps"], device)
     print("finest", ref_rec, flush=True)
+    return scene, ref_rec, ref
+
+
+def cd_against(r, ref, faces):
+    from solver.metrics import chamfer_x1e3
+
+    cds = [chamfer_x1e3(r.positions[0, n], faces, ref.positions[0, n], faces, n_samples=20_000, seed=n)
+           for n in range(1, r.positions.shape[1])]
+    return {"cd_x1e3": round(float(np.mean(cds)), 5), "cd_x1e3_last_frame": round(float(cds[-1]), 5)}
+
+
+def sample_spacing(device, ref_parts, spacings=(0.5, 0.75, 1.0), dx=0.02, substeps=300):
+    from solver.mpm import SolverConfig
+
+    scene, ref_rec, ref = ref_parts
+    rows = []
+    for spacing in spacings:
+        rec, r = run(scene, dx, substeps, device, config=SolverConfig(collider_sample_spacing=spacing))
+        rec.update(collider_sample_spacing=spacing, **cd_against(r, ref, scene["faces"]))
+        rows.append(rec)
+        print(rec, flush=True)
+    return {"reference": ref_rec, "rows": rows, "dx": dx, "substeps_requested": substeps}
+
+
+def speed_error(device, n_frames, quick, ref_parts):
+    scene, ref_rec, ref = ref_parts
+    faces = scene["faces"]
     rows = []
     grid = [(d, s) for d in SPEED_ERROR_GRID["dx"] for s in SPEED_ERROR_GRID["substeps"]]
     if quick:
         grid = [(0.04, 100), (0.02, 100)]
     for dx, sub in grid:
         rec, r = run(scene, dx, sub, device)
-        cds = [chamfer_x1e3(r.positions[0, n], faces, ref.positions[0, n], faces, n_samples=20_000, seed=n)
-               for n in range(1, r.positions.shape[1])]
-        rec["cd_x1e3"] = round(float(np.mean(cds)), 5)
-        rec["cd_x1e3_last_frame"] = round(float(cds[-1]), 5)
+        rec.update(cd_against(r, ref, faces))
         rows.append(rec)
         print(rec, flush=True)
     return {"reference": ref_rec, "rows": rows, "cd_samples": 20_000,
@@ -134,6 +157,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="2 settings and 2 frames (smoke)")
     ap.add_argument("--skip-speed-error", action="store_true")
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--skip-spacing", action="store_true")
     args = ap.parse_args()
 
     import warp as wp
@@ -144,17 +168,20 @@ def main():
     rec = benchmeta.machine(args.device)
     name = f"solver-{args.device.replace(':', '')}"
     previous = benchmeta.RESULTS / f"{name}.json"
-    if (args.skip_speed_error or args.skip_scaling) and previous.exists():  # keep the part not re-run
+    if (args.skip_speed_error or args.skip_scaling or args.skip_spacing) and previous.exists():  # keep the parts not re-run
         old = json.loads(previous.read_text())
-        rec.update({k: old[k] for k in ("speed_error", "scaling") if k in old})
+        rec.update({k: old[k] for k in ("speed_error", "scaling", "sample_spacing") if k in old})
     rec.update(benchmark="solver", demo_scene=DEMO, frames=n_frames)
     if not rec.get("card"):
         rec["card"] = rec.get("cpu")  # CPU runs: the processor is the card
     t0 = time.perf_counter()
     # warm-up: compile/load every kernel once so no run pays for it
     run(demo_scene(n_frames=2), 0.04, 1, args.device)
+    ref_parts = reference(args.device, n_frames) if not (args.skip_speed_error and args.skip_spacing) else None
     if not args.skip_speed_error:
-        rec["speed_error"] = speed_error(args.device, n_frames, args.quick)
+        rec["speed_error"] = speed_error(args.device, n_frames, args.quick, ref_parts)
+    if not args.skip_spacing:
+        rec["sample_spacing"] = sample_spacing(args.device, ref_parts, spacings=(0.5, 1.0) if args.quick else (0.5, 0.75, 1.0))
     if not args.skip_scaling:
         rec["scaling"] = scaling(args.device, min(n_frames, 2), 0.02)
     # headline fields (issue 5): the demo garment at the default dx of the demo (0.02)

@@ -55,8 +55,10 @@ class SolverConfig:
     # CUDA 9 (bench_gpu.py's --lanes sweep measures 1/3/9/27).
     stencil_lanes: int | None = None
     # Largest distance between neighbouring body collider samples along a face edge, in dx: a
-    # face longer than this splats several samples (collider.face_samples).
-    collider_sample_spacing: float = 0.5
+    # face longer than this splats several samples (collider.face_samples). 1.0 (was 0.5): on the
+    # demo skirt at dx 2 cm it splats 2.7x fewer samples, runs 1.5x faster on CPU, and its CD
+    # against the finest setting is the same to 4 digits (bench_solver.py's sample_spacing part).
+    collider_sample_spacing: float = 1.0
 
 
 class MPMSolver:
