@@ -61,7 +61,7 @@ def median_after_first(frame_s) -> float:
 @register
 class Peer(Stage):
     name = "peer"
-    version = 1
+    version = 2
     Params = PeerParams
     outputs = (OUTPUT,)
     description = "Newton VBD (default material) and our dense-grid mode vs our moving box: time and CD"
@@ -145,7 +145,7 @@ class Peer(Stage):
         dx, substeps = float(sim_params["dx"]), int(sim_params["substeps"])
         lo, hi = scene_cube(motion.body_frames, np.concatenate([tracked, motion.garment_start[None]]),
                             p.dense_margin)
-        dense = simulate_garment(garment_rest(cap, sim_params["train_clip"]), faces, (ids, tri, bary),
+        dense = simulate_garment(garment_rest(cap, sim_params["train_clip"]), faces, attachment_of(cap),
                                  cap["body_faces"], motion.body_frames, motion.fps, [material], dx=dx,
                                  substeps=substeps, device=p.device, initial_vertices=motion.garment_start,
                                  resolve_initial_penetration=True, config=SolverConfig(dense_box=(lo, hi)))
