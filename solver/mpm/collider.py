@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import bspline_weights, node_index, stencil_base, stencil_offset
+from .kernels import bspline_weights, node_index, stencil_base, stencil_node, stencil_offset
 
 
 # --------------------------------------------------------------------------- host helpers
@@ -246,10 +246,8 @@ def splat_to_massed_nodes(
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
-        o = stencil_offset(q)
-        n = node_index(b, base, o[0], o[1], o[2], dims)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
         if n >= 0 and grid_mass[n] > 0.0:
-            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
             wp.atomic_add(weight_sum, n, w * mult)
             wp.atomic_add(velocity_sum, n, (w * mult) * vel)
             wp.atomic_add(normal_sum, n, w * nrm)
@@ -444,12 +442,10 @@ def splat_attachment(
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
-        o = stencil_offset(q)
-        n = node_index(b, base, o[0], o[1], o[2], dims)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]] * m
-            wp.atomic_add(att_weight, n, w)
-            wp.atomic_add(att_velocity, n, w * vel)
+            wp.atomic_add(att_weight, n, w * m)
+            wp.atomic_add(att_velocity, n, (w * m) * vel)
 
 
 @wp.kernel

@@ -3,7 +3,7 @@
 
 import warp as wp
 
-from .kernels import APIC_SCALE, bspline_weights, node_index, stencil_base, stencil_offset
+from .kernels import APIC_SCALE, bspline_weights, stencil_base, stencil_node
 
 
 @wp.func
@@ -72,11 +72,8 @@ def p2g_elements(
     s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
     normal = d3[e]
     for q in range(lane, 27, lanes):
-        o = stencil_offset(q)
-        n = node_index(b, base, o[0], o[1], o[2], dims)
+        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
-            dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
             if carry_momentum != 0:
                 wp.atomic_add(grid_mass, n, w * m)
             wp.atomic_add(grid_momentum, n, (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s)

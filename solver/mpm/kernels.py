@@ -248,6 +248,17 @@ def stencil_offset(q: int) -> wp.vec3i:
     return wp.vec3i(q // 9, (q // 3) % 3, q % 3)
 
 
+@wp.func
+def stencil_node(b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i, dx: float):
+    """Stencil node q of a particle: (flat node index or -1 outside the grid, B-spline weight,
+    node position minus particle position [m])."""
+    o = stencil_offset(q)
+    n = node_index(b, base, o[0], o[1], o[2], dims)
+    w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
+    dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
+    return n, w, dpos
+
+
 # Scatter kernels (P2G, splats) take `lanes`: that many threads share one particle's 27 stencil
 # nodes (thread `lane` does nodes lane, lane + lanes, ...). On a GPU a cloth's 10-20k particles
 # fill a few percent of the card, and 27 serial atomics per thread leave it waiting on latency;
@@ -282,11 +293,8 @@ def p2g_vertices(
     m = mass[p]
     impulse = dt * force[p]
     for q in range(lane, 27, lanes):
-        o = stencil_offset(q)
-        n = node_index(b, base, o[0], o[1], o[2], dims)
+        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
-            dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
             wp.atomic_add(grid_mass, n, w * m)
             wp.atomic_add(grid_momentum, n, w * (m * (v[p] + affine[p] * dpos) + impulse))
 
