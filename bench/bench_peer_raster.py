@@ -76,7 +76,9 @@ def main() -> None:
     wp.init()
     device = wp.get_device("cuda:0")
     params, cam = scene(args.gaussians, args.width, args.height)
-    if abs(cam.K[0, 2] - 0.5 * cam.width) > 1e-6 or abs(cam.K[1, 2] - 0.5 * cam.height) > 1e-6:
+    # the peer puts the principal point at the image centre; ours is in pixel-index coordinates
+    # (pixel i's centre at i), where the centre is (W - 1) / 2
+    if abs(cam.K[0, 2] - 0.5 * (cam.width - 1)) > 1e-6 or abs(cam.K[1, 2] - 0.5 * (cam.height - 1)) > 1e-6:
         raise SystemExit("the peer assumes a centred principal point")
 
     # ours

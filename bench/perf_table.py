@@ -29,17 +29,19 @@ def _fmt(value, digits=1, unit=""):
 
 
 def _load(pattern: str) -> list[tuple[str, dict]]:
+    """(file label, record): the label names the file and the code revision that produced it."""
     out = []
     for path in sorted(RESULTS.glob(pattern)):
         rec = json.loads(path.read_text())
         if rec.get("tiny"):
             continue
-        out.append((path.name, rec))
+        rev = str(rec.get("git_rev") or "?")[:20]
+        out.append((f"{path.name}` @ `{rev}", rec))
     return out
 
 
 def rows() -> list[str]:
-    lines = ["| card | measure | value | settings | file |", "|---|---|---|---|---|"]
+    lines = ["| card | measure | value | settings | file (code revision) |", "|---|---|---|---|---|"]
     for name, r in _load("gpu-*.json"):
         card = r.get("card", "?")
         s = r.get("settings", {})
