@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import bspline_weights, node_index, stencil_base, stencil_node, stencil_offset
+from .kernels import bspline_weights, node_index, stencil_base, stencil_node, stencil_offset, surface_velocity
 
 
 # --------------------------------------------------------------------------- host helpers
@@ -309,7 +309,7 @@ def splat_body_samples(
     c1 = body_x[f[1]]
     c2 = body_x[f[2]]
     p = bc[0] * a + bc[1] * c1 + bc[2] * c2
-    vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
+    vel = surface_velocity(body_faces, body_v, sample_face[s], bc)
     nrm = wp.cross(c1 - a, c2 - a)
     ln = wp.length(nrm)
     if ln < 1.0e-20:
@@ -386,7 +386,7 @@ def splat_merged_samples(
     if mult <= 0.0:
         return
     nrm = wp.vec3(acc[0], acc[1], acc[2])
-    vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
+    vel = surface_velocity(body_faces, body_v, sample_face[s], bc)
     splat_to_massed_nodes(b, local, lane, lanes, dims, grid_mass, mult, vel, nrm, weight_sum, velocity_sum, normal_sum)
 
 
@@ -432,9 +432,7 @@ def splat_attachment(
     lane = tid - slot * lanes
     b = slot // n_att
     a = slot - b * n_att
-    f = body_faces[att_tri[a]]
-    bc = att_bary[a]
-    vel = bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
+    vel = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
     p = b * n_verts + att_vertex[a]
     m = vertex_mass[p]
     local = (x[p] - origin[b]) / dx

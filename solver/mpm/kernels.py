@@ -332,7 +332,8 @@ def attached_position(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dty
 
 
 @wp.func
-def attached_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtype=wp.vec3), tri: int, bc: wp.vec3) -> wp.vec3:
+def surface_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtype=wp.vec3), tri: int, bc: wp.vec3) -> wp.vec3:
+    """Velocity of the point at barycentric coordinates bc of body face tri."""
     f = body_faces[tri]
     return bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
 
@@ -405,7 +406,7 @@ def g2p_vertices(
         a = vertex_att[p - b * n_verts]
         if a >= 0:
             x_new = attached_position(body_faces, body_x, att_tri[a], att_bary[a], att_offset[a])
-            v = attached_velocity(body_faces, body_v, att_tri[a], att_bary[a])
+            v = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
     x_out[p] = x_new
     v_out[p] = v
     affine_out[p] = c
