@@ -97,11 +97,12 @@ def floor_estimate(scene, r, dx, substeps, bandwidth):
         "triangle": 136 + 100 + 36 + 168,
         # face id 4, barycentric 12, group (8 + ~3 face ids 12), 3 corner x + v (72)
         "collider_sample": 108,
-        # occupied node: P2G flush mass+momentum (16), collider sums (28), attachment (16),
-        # update reads 72 and writes v + clears (72), G2P/elements read v (12)
+        # occupied node (float4 accumulators): P2G flush momentum+mass (16), collider sums (32),
+        # attachment (16), update reads those 64 and writes v (12) + clears them (64), G2P and
+        # the element update read v (12)
         "occupied_node": 216,
-        # empty node of the box: update reads mass + 2 weights (12), writes v + momentum (24)
-        "empty_node": 36,
+        # empty node of the box: update reads momentum+mass (16), writes v (12)
+        "empty_node": 28,
     }
     nbytes = (v * per["vertex"] + t * per["triangle"] + s * per["collider_sample"]
               + occ * per["occupied_node"] + max(box - occ, 0) * per["empty_node"])
@@ -201,7 +202,7 @@ def main():
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
     ap.add_argument("--skip", default="", help="comma list of parts to skip: variants,dense,profile,fit,raster,agreement")
     ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
-    ap.add_argument("--variants", default="stencil_lanes=1;stencil_lanes=3;stencil_lanes=27;collider_sample_spacing=0.5",
+    ap.add_argument("--variants", default="gather_block=1;stencil_lanes=3;stencil_lanes=27;collider_sample_spacing=0.5",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))

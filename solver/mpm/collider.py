@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import bspline_weights, node_index, stencil_base, stencil_node, stencil_offset, surface_velocity
+from .kernels import atomic_add_vec4, bspline_weights, node_index, stencil_base, stencil_node, stencil_offset, surface_velocity, xyzw
 
 
 # --------------------------------------------------------------------------- host helpers
@@ -232,25 +232,24 @@ def splat_to_massed_nodes(
     lane: int,
     lanes: int,
     dims: wp.vec3i,
-    grid_mass: wp.array(dtype=float),
+    grid_mv: wp.array(dtype=wp.vec4),
     mult: float,
     vel: wp.vec3,
     nrm: wp.vec3,
-    weight_sum: wp.array(dtype=float),
-    velocity_sum: wp.array(dtype=wp.vec3),
-    normal_sum: wp.array(dtype=wp.vec3),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
 ):
-    """Add w mult, w mult vel and w nrm (w: B-spline weight of the point at grid coordinate
-    `local`) to this lane's stencil nodes of instance b's grid that hold garment mass."""
+    """Add (w mult vel, w mult) to col_vw and (w nrm, 0) to col_n (w: B-spline weight of the
+    point at grid coordinate `local`) on this lane's stencil nodes of instance b's grid that hold
+    garment mass (grid_mv's w)."""
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-        if n >= 0 and grid_mass[n] > 0.0:
-            wp.atomic_add(weight_sum, n, w * mult)
-            wp.atomic_add(velocity_sum, n, (w * mult) * vel)
-            wp.atomic_add(normal_sum, n, w * nrm)
+        if n >= 0 and grid_mv[n][3] > 0.0:
+            atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
+            atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
 
 
 @wp.func
@@ -289,12 +288,12 @@ def splat_body_samples(
     dims: wp.vec3i,
     dx: float,
     n_samples: int,
-    grid_mass: wp.array(dtype=float),
-    weight_sum: wp.array(dtype=float),
-    velocity_sum: wp.array(dtype=wp.vec3),
-    normal_sum: wp.array(dtype=wp.vec3),
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
 ):
-    """Accumulate sum w, sum w v, sum w n of body sample points on instance b's grid.
+    """Accumulate sum w v, sum w (col_vw) and sum w n (col_n) of body sample points on instance
+    b's grid.
 
     Only nodes that hold garment mass (P2G ran first) are written: a massless node's velocity is
     read by no particle that has mass (every node in a massive particle's stencil has mass), so
@@ -315,7 +314,7 @@ def splat_body_samples(
     if ln < 1.0e-20:
         return  # zero-area body face: no direction to push along
     nrm = nrm / ln
-    splat_to_massed_nodes(b, (p - origin[b]) / dx, 0, 1, dims, grid_mass, 1.0, vel, nrm, weight_sum, velocity_sum, normal_sum)
+    splat_to_massed_nodes(b, (p - origin[b]) / dx, 0, 1, dims, grid_mv, 1.0, vel, nrm, col_vw, col_n)
 
 
 @wp.func
@@ -347,10 +346,9 @@ def splat_merged_samples(
     dx: float,
     n_samples: int,
     lanes: int,
-    grid_mass: wp.array(dtype=float),
-    weight_sum: wp.array(dtype=float),
-    velocity_sum: wp.array(dtype=wp.vec3),
-    normal_sum: wp.array(dtype=wp.vec3),
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
 ):
     """splat_body_samples for merged samples (merge_samples): weight k, normal sum of k faces;
     the `lanes` threads of slot a of instance b splat sample active[a] (a < n_active[0]);
@@ -375,7 +373,7 @@ def splat_merged_samples(
         o = stencil_offset(q)
         n = node_index(b, base, o[0], o[1], o[2], dims)
         if n >= 0:
-            if grid_mass[n] > 0.0:
+            if grid_mv[n][3] > 0.0:
                 touched = 1
     if touched == 0:
         return
@@ -387,24 +385,7 @@ def splat_merged_samples(
         return
     nrm = wp.vec3(acc[0], acc[1], acc[2])
     vel = surface_velocity(body_faces, body_v, sample_face[s], bc)
-    splat_to_massed_nodes(b, local, lane, lanes, dims, grid_mass, mult, vel, nrm, weight_sum, velocity_sum, normal_sum)
-
-
-@wp.kernel
-def project_collider(
-    weight_sum: wp.array(dtype=float),
-    velocity_sum: wp.array(dtype=wp.vec3),
-    normal_sum: wp.array(dtype=wp.vec3),
-    body_friction: wp.array(dtype=float),
-    nodes_per_instance: int,
-    grid_v: wp.array(dtype=wp.vec3),
-):
-    """Remove the approaching normal part of the velocity relative to the body; Coulomb friction."""
-    n = wp.tid()
-    ws = weight_sum[n]
-    if ws <= 0.0:
-        return
-    grid_v[n] = project_on_body(grid_v[n], normal_sum[n], velocity_sum[n], ws, body_friction, n // nodes_per_instance)
+    splat_to_massed_nodes(b, local, lane, lanes, dims, grid_mv, mult, vel, nrm, col_vw, col_n)
 
 
 @wp.kernel
@@ -422,11 +403,11 @@ def splat_attachment(
     n_verts: int,
     n_att: int,
     lanes: int,
-    att_weight: wp.array(dtype=float),
-    att_velocity: wp.array(dtype=wp.vec3),
+    att_vw: wp.array(dtype=wp.vec4),
 ):
     """Nodes in an attached vertex's stencil collect the body velocity at that vertex, weighted by
-    the vertex's mass share of the node (so update_nodes can tell band nodes from cloth nodes)."""
+    the vertex's mass share of the node (att_vw: xyz sum w m v, w sum w m; so update_nodes can
+    tell band nodes from cloth nodes)."""
     tid = wp.tid()
     slot = tid // lanes
     lane = tid - slot * lanes
@@ -442,17 +423,7 @@ def splat_attachment(
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            wp.atomic_add(att_weight, n, w * m)
-            wp.atomic_add(att_velocity, n, (w * m) * vel)
-
-
-@wp.kernel
-def apply_attachment(att_weight: wp.array(dtype=float), att_velocity: wp.array(dtype=wp.vec3), grid_v: wp.array(dtype=wp.vec3)):
-    """Touched nodes take the prescribed body velocity (weighted mean where stencils overlap)."""
-    n = wp.tid()
-    w = att_weight[n]
-    if w > 0.0:
-        grid_v[n] = att_velocity[n] / w
+            atomic_add_vec4(att_vw, n, xyzw((w * m) * vel, w * m))
 
 
 @wp.func

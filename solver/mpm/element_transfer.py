@@ -3,7 +3,7 @@
 
 import warp as wp
 
-from .kernels import APIC_SCALE, bspline_weights, stencil_base, stencil_node
+from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, stencil_base, stencil_node, xyzw
 
 
 @wp.func
@@ -38,12 +38,11 @@ def p2g_elements(
     dt: float,
     n_tris: int,
     lanes: int,
-    grid_mass: wp.array(dtype=float),
-    grid_momentum: wp.array(dtype=wp.vec3),
+    grid_mv: wp.array(dtype=wp.vec4),
 ):
     """Each element particle adds -dt dPsi/dd3 (grad w . d3) to its stencil nodes' momentum and,
     with carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity
-    gradient (one atomic per node for both).
+    gradient (one float4 atomic per node for all of it: grid_mv is momentum xyz, mass w).
 
     The element momentum gives every node in an element's stress stencil inertia, so the
     normal-column stress never acts on a node that only a far vertex's B-spline tail reaches. The
@@ -74,6 +73,4 @@ def p2g_elements(
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            if carry_momentum != 0:
-                wp.atomic_add(grid_mass, n, w * m)
-            wp.atomic_add(grid_momentum, n, (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s)
+            atomic_add_vec4(grid_mv, n, xyzw((w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s, w * m))

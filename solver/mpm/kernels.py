@@ -6,6 +6,8 @@ Material constants (mu, lam, gamma, kappa, friction, isotropic) are per element 
 garments of one instance (model.PartMaterials) keep their own materials on the shared grid.
 """
 
+import os
+
 import warp as wp
 
 # Quadratic B-spline: MLS/APIC inertia D_p = dx^2/4 I, so grad w_ip ~= w_ip * 4/dx^2 (x_i - x_p).
@@ -53,6 +55,40 @@ def node_index(b: int, base: wp.vec3i, i: int, j: int, k: int, dims: wp.vec3i) -
 @wp.func
 def col(m: wp.mat33, j: int) -> wp.vec3:
     return wp.vec3(m[0, j], m[1, j], m[2, j])
+
+
+# The grid's accumulators are float4 (xyz and a weight, e.g. momentum and mass) so that a
+# particle adds to a node in one atomic: on Hopper (sm_90) that is one vector reduction (PTX
+# `red.global.add.v4.f32`, no value comes back) where the per-component path issues four, and
+# P2G's cost is its atomics (bench/GPU_NOTES.md). Other targets (the CPU, older GPUs) add
+# component by component: the same sums.
+# AVATARBAKE_VECTOR_ATOMICS=0 in the environment (read at import) keeps the per-component path
+# on every target: a way to rule the vector instruction out on an unusual toolchain or card.
+_VECTOR_ATOMICS = os.environ.get("AVATARBAKE_VECTOR_ATOMICS", "1") != "0"
+_ATOMIC_ADD_VEC4 = """
+#if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900) && VECTOR_ATOMICS
+    asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};"
+                 :: "l"(wp::address(buf, i)), "f"(value[0]), "f"(value[1]), "f"(value[2]), "f"(value[3]) : "memory");
+#else
+    wp::atomic_add(wp::address(buf, i), value);
+#endif
+""".replace("VECTOR_ATOMICS", "1" if _VECTOR_ATOMICS else "0")
+
+
+@wp.func_native(_ATOMIC_ADD_VEC4)
+def atomic_add_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
+    """buf[i] += value, atomically per component (one vector reduction on sm_90)."""
+    ...
+
+
+@wp.func
+def xyzw(xyz: wp.vec3, w: float) -> wp.vec4:
+    return wp.vec4(xyz[0], xyz[1], xyz[2], w)
+
+
+@wp.func
+def xyz(a: wp.vec4) -> wp.vec3:
+    return wp.vec3(a[0], a[1], a[2])
 
 
 # --------------------------------------------------------------------------- constitutive model
@@ -194,7 +230,7 @@ def element_stress(
     isotropic: wp.array(dtype=int),
     n_verts: int,
     n_tris: int,
-    vertex_force: wp.array(dtype=wp.vec3),
+    vertex_force: wp.array(dtype=wp.vec4),
     normal_stress: wp.array(dtype=wp.vec3),
 ):
     """In-plane stress -> Lagrangian vertex forces; normal column -> element stress for the grid."""
@@ -214,9 +250,9 @@ def element_stress(
     g = volume[e] * p * wp.transpose(rest_inv[e])
     f1 = -col(g, 0)
     f2 = -col(g, 1)
-    wp.atomic_add(vertex_force, i1, f1)
-    wp.atomic_add(vertex_force, i2, f2)
-    wp.atomic_sub(vertex_force, i0, f1 + f2)
+    atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
+    atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
+    atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
     normal_stress[e] = col(g, 2)
 
 
@@ -271,17 +307,17 @@ def p2g_vertices(
     v: wp.array(dtype=wp.vec3),
     affine: wp.array(dtype=wp.mat33),
     mass: wp.array(dtype=float),
-    force: wp.array(dtype=wp.vec3),
+    force: wp.array(dtype=wp.vec4),
     origin: wp.array(dtype=wp.vec3),
     dims: wp.vec3i,
     dx: float,
     dt: float,
     n_verts: int,
     lanes: int,
-    grid_mass: wp.array(dtype=float),
-    grid_momentum: wp.array(dtype=wp.vec3),
+    grid_mv: wp.array(dtype=wp.vec4),
 ):
-    """APIC P2G of vertex mass and momentum, plus the impulse of the Lagrangian in-plane force."""
+    """APIC P2G of vertex momentum and mass (grid_mv: xyz momentum, w mass), plus the impulse of
+    the Lagrangian in-plane force."""
     tid = wp.tid()
     p = tid // lanes
     lane = tid - p * lanes
@@ -291,29 +327,11 @@ def p2g_vertices(
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     m = mass[p]
-    impulse = dt * force[p]
+    impulse = dt * xyz(force[p])
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            wp.atomic_add(grid_mass, n, w * m)
-            wp.atomic_add(grid_momentum, n, w * (m * (v[p] + affine[p] * dpos) + impulse))
-
-
-@wp.kernel
-def grid_velocity(
-    grid_mass: wp.array(dtype=float),
-    grid_momentum: wp.array(dtype=wp.vec3),
-    gravity: wp.vec3,
-    dt: float,
-    damping: float,
-    grid_v: wp.array(dtype=wp.vec3),
-):
-    n = wp.tid()
-    m = grid_mass[n]
-    v = wp.vec3(0.0)
-    if m > 1.0e-15:
-        v = (grid_momentum[n] / m + dt * gravity) * wp.exp(-damping * dt)
-    grid_v[n] = v
+            atomic_add_vec4(grid_mv, n, xyzw(w * (m * (v[p] + affine[p] * dpos) + impulse), w * m))
 
 
 @wp.func
@@ -365,8 +383,11 @@ def g2p_vertices(
     """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead).
     With follow_body, attached vertices (vertex_att >= 0) then ride their body triangle: grid C,
     body position and velocity. body_x is the body at the end of the substep (update_nodes
-    advanced it)."""
-    p = wp.tid()
+    advanced it).
+
+    Launched tiled (one block per vertex, see GATHER_BLOCK): the block's threads share the 27
+    stencil reads, a tile reduction sums v and C, and thread 0 writes the vertex."""
+    p, lane = wp.tid()
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
     base = stencil_base(local)
@@ -375,20 +396,20 @@ def g2p_vertices(
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
-                    gv = grid_v[n]
-                    v += w * gv
-                    c += (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos)
-                else:
-                    outside = 1
+    for q in range(lane, 27, wp.block_dim()):
+        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+        if n >= 0:
+            gv = grid_v[n]
+            v += w * gv
+            c += (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos)
+        else:
+            outside = 1
     if outside != 0:
         wp.atomic_or(fault, b, 4)
+    v = wp.tile_sum(wp.tile(v, preserve_type=True))[0]
+    c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
+    if lane != 0:
+        return
     speed = wp.length(v)
     x_new = x[p]
     if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
@@ -435,26 +456,26 @@ def update_elements(
     elem_v_out: wp.array(dtype=wp.vec3),
     d3_out: wp.array(dtype=wp.vec3),
 ):
-    """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping."""
-    e = wp.tid()
+    """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
+    Launched tiled like g2p_vertices (one block per element, thread 0 writes)."""
+    e, lane = wp.tid()
     b = e // n_tris
-    f = faces[e - b * n_tris]
-    i0 = b * n_verts + f[0]
-    i1 = b * n_verts + f[1]
-    i2 = b * n_verts + f[2]
     local = (elem_x[e] - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     grad_v = wp.mat33(0.0)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                if n >= 0:
-                    w = wts[0, i] * wts[1, j] * wts[2, k]
-                    dpos = (wp.vec3(float(i), float(j), float(k)) - fx) * dx
-                    grad_v += (w * APIC_SCALE / (dx * dx)) * wp.outer(grid_v[n], dpos)
+    for node in range(lane, 27, wp.block_dim()):
+        n, w, dpos = stencil_node(b, base, fx, wts, node, dims, dx)
+        if n >= 0:
+            grad_v += (w * APIC_SCALE / (dx * dx)) * wp.outer(grid_v[n], dpos)
+    grad_v = wp.tile_sum(wp.tile(grad_v, preserve_type=True))[0]
+    if lane != 0:
+        return
+    f = faces[e - b * n_tris]
+    i0 = b * n_verts + f[0]
+    i1 = b * n_verts + f[1]
+    i2 = b * n_verts + f[2]
     d = d3[e] + dt * (grad_v * d3[e])
     elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
     elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0

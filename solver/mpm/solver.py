@@ -21,7 +21,7 @@ FAULT_OUTSIDE_GRID = 4
 
 # an axis that no longer fits grows to max(need, GROWTH_FACTOR x its size): fewer reallocations
 GROWTH_FACTOR = 1.1
-GRID_BYTES_PER_NODE = 4 + 12 + 12 + 4 + 12 + 12 + 4 + 12  # mass, momentum, v, collider (3), attachment (2)
+GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
 @dataclasses.dataclass
@@ -59,6 +59,11 @@ class SolverConfig:
     # demo skirt at dx 2 cm it splats 2.7x fewer samples, runs 1.5x faster on CPU, and its CD
     # against the finest setting is the same to 4 digits (bench_solver.py's sample_spacing part).
     collider_sample_spacing: float = 1.0
+    # Threads per particle in the gathers (G2P, element update): a tile block shares the 27
+    # stencil reads and sums them with a tile reduction. None = per device: CUDA 32 (one warp a
+    # particle: 10-20k particles with 27 dependent reads each leave the card waiting on
+    # latency), CPU 1 (Warp runs a CPU tile block as one thread).
+    gather_block: int | None = None
 
 
 class MPMSolver:
@@ -77,13 +82,16 @@ class MPMSolver:
         self.lanes = int(self.config.stencil_lanes if self.config.stencil_lanes is not None else (9 if cuda else 1))
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
+        self.gather_block = int(self.config.gather_block if self.config.gather_block is not None else (32 if cuda else 1))
+        if self.gather_block not in (1, 32, 64, 128):
+            raise ValueError(f"gather_block must be 1, 32, 64 or 128, got {self.gather_block}")
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
         self.bounds_lo = wp.zeros((b, 3), dtype=float, device=self.device)
         self.bounds_hi = wp.zeros((b, 3), dtype=float, device=self.device)
         self.fault = wp.zeros(b, dtype=int, device=self.device)
-        self.vertex_force = wp.zeros(b * model.n_verts, dtype=wp.vec3, device=self.device)
+        self.vertex_force = wp.zeros(b * model.n_verts, dtype=wp.vec4, device=self.device)  # xyz force, w unused (vector atomics)
         self.normal_stress = wp.zeros(b * model.n_tris, dtype=wp.vec3, device=self.device)
         self.dims = (0, 0, 0)
         self.n_nodes = 0
@@ -108,16 +116,22 @@ class MPMSolver:
         self.n_nodes = n
         total = n * self.model.n_instances
         dev = self.device
-        self.grid_mass = wp.zeros(total, dtype=float, device=dev)
-        self.grid_momentum = wp.zeros(total, dtype=wp.vec3, device=dev)
+        # float4 accumulators (xyz, w) so that a particle adds to a node in one atomic (kernels.py)
+        self.grid_mv = wp.zeros(total, dtype=wp.vec4, device=dev)  # momentum, mass
         self.grid_v = wp.zeros(total, dtype=wp.vec3, device=dev)
-        self.col_weight = wp.zeros(total, dtype=float, device=dev)
-        self.col_velocity = wp.zeros(total, dtype=wp.vec3, device=dev)
-        self.col_normal = wp.zeros(total, dtype=wp.vec3, device=dev)
-        self.att_weight = wp.zeros(total, dtype=float, device=dev)
-        self.att_velocity = wp.zeros(total, dtype=wp.vec3, device=dev)
+        self.col_vw = wp.zeros(total, dtype=wp.vec4, device=dev)  # collider: sum w v, sum w
+        self.col_n = wp.zeros(total, dtype=wp.vec4, device=dev)  # collider: sum w n, unused
+        self.att_vw = wp.zeros(total, dtype=wp.vec4, device=dev)  # attachment: sum w m v, sum w m
         self.grid_reallocations += 1
         self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
+
+    def node_mass(self) -> np.ndarray:
+        """(B*N,) host copy of the nodes' mass as the last P2G left it (tests, diagnostics)."""
+        return self.grid_mv.numpy()[:, 3].copy()
+
+    def node_momentum(self) -> np.ndarray:
+        """(B*N, 3) host copy of the nodes' momentum as the last P2G left it."""
+        return self.grid_mv.numpy()[:, :3].copy()
 
     def grid_bytes(self) -> int:
         return self.n_nodes * self.model.n_instances * GRID_BYTES_PER_NODE
@@ -203,8 +217,8 @@ class MPMSolver:
         if not self._accumulators_clean:
             wp.launch(
                 gr.clear_grid,
-                dim=len(self.grid_mass),
-                inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity],
+                dim=len(self.grid_mv),
+                inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw],
                 device=self.device,
             )
         self._accumulators_clean = False
@@ -227,7 +241,7 @@ class MPMSolver:
             k.p2g_vertices,
             dim=m.n_instances * m.n_verts * self.lanes,
             inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, self.origin, dims, self.dx, dt, m.n_verts, self.lanes],
-            outputs=[self.grid_mass, self.grid_momentum],
+            outputs=[self.grid_mv],
             device=dev,
         )
         if m.n_tris:
@@ -236,7 +250,7 @@ class MPMSolver:
                 dim=m.n_instances * m.n_tris * self.lanes,
                 inputs=[state.x, state.v, m.faces, m.n_verts, state.elem_x, state.elem_v, m.elem_mass, state.d3, self.normal_stress,
                         int(self.config.element_momentum), self.origin, dims, self.dx, dt, m.n_tris, self.lanes],
-                outputs=[self.grid_mass, self.grid_momentum],
+                outputs=[self.grid_mv],
                 device=dev,
             )
 
@@ -261,16 +275,16 @@ class MPMSolver:
                     dim=m.n_instances * width * self.lanes,
                     inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
                             control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, width,
-                            self.lanes, self.grid_mass],
-                    outputs=[self.col_weight, self.col_velocity, self.col_normal],
+                            self.lanes, self.grid_mv],
+                    outputs=[self.col_vw, self.col_n],
                     device=dev,
                 )
             else:
                 wp.launch(
                     col.splat_body_samples,
                     dim=m.n_instances * control.n_samples,
-                    inputs=[control.sample_face, control.sample_bary, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, control.n_samples, self.grid_mass],
-                    outputs=[self.col_weight, self.col_velocity, self.col_normal],
+                    inputs=[control.sample_face, control.sample_bary, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, control.n_samples, self.grid_mv],
+                    outputs=[self.col_vw, self.col_n],
                     device=dev,
                 )
         if control is not None and m.n_att:
@@ -279,7 +293,7 @@ class MPMSolver:
                 dim=m.n_instances * m.n_att * self.lanes,
                 inputs=[state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_v, self.origin, dims, self.dx,
                         m.n_verts, m.n_att, self.lanes],
-                outputs=[self.att_weight, self.att_velocity],
+                outputs=[self.att_vw],
                 device=dev,
             )
         body_x = control.body_x if control is not None else self._no_body_x
@@ -287,8 +301,7 @@ class MPMSolver:
         wp.launch(
             gr.update_nodes,
             dim=max(len(self.grid_v), len(body_x)),
-            inputs=[self.grid_mass, self.grid_momentum, self.col_weight, self.col_velocity, self.col_normal, self.att_weight, self.att_velocity,
-                    m.body_friction, self.n_nodes, g, dt, self.config.damping, self.config.attachment_override_share,
+            inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw, m.body_friction, self.n_nodes, g, dt, self.config.damping, self.config.attachment_override_share,
                     len(self.grid_v), body_v],
             outputs=[self.grid_v, body_x],
             device=dev,
@@ -302,18 +315,20 @@ class MPMSolver:
         follow = bool(m.n_att and control is not None)
         body_x = control.body_x if follow else self._no_body_x
         body_v = control.body_v if follow else self._no_body_x
-        wp.launch(
+        wp.launch_tiled(
             k.g2p_vertices,
-            dim=m.n_instances * m.n_verts,
+            dim=[m.n_instances * m.n_verts],
+            block_dim=self.gather_block,
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
                     int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v],
             outputs=[state_out.x, state_out.v, state_out.affine, self.fault],
             device=dev,
         )
         if m.n_tris:
-            wp.launch(
+            wp.launch_tiled(
                 k.update_elements,
-                dim=m.n_instances * m.n_tris,
+                dim=[m.n_instances * m.n_tris],
+                block_dim=self.gather_block,
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
                     self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris,
@@ -354,7 +369,7 @@ class MPMSolver:
             return
         # a replayed graph always starts with a re-centring (harmless right after fit_grid)
         self.substeps_since_recenter = self.recenter_every if self.config.dense_box is None else 0
-        key = (float(dt), int(k), self.dims, self.grid_mass.ptr, s0.x.ptr, s1.x.ptr,
+        key = (float(dt), int(k), self.dims, self.grid_mv.ptr, s0.x.ptr, s1.x.ptr,
                None if control is None else (control.body_x.ptr, control.sample_face.ptr,
                                              control.sample_capacity or control.n_samples,
                                              None if control.group_start is None else control.group_start.ptr))

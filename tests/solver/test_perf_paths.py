@@ -47,9 +47,9 @@ def test_merged_samples_splat_the_same_sums():
                else [ctl.sample_face, ctl.sample_bary])
         lanes = [1] if merged else []
         wp.launch(kern, dim=ctl.n_samples, inputs=ins + [model.body_faces, ctl.body_x, ctl.body_v, solver.origin, wp.vec3i(*solver.dims),
-                                                         solver.dx, ctl.n_samples] + lanes + [solver.grid_mass],
-                  outputs=[solver.col_weight, solver.col_velocity, solver.col_normal])
-        out.append([a.numpy().copy() for a in (solver.col_weight, solver.col_velocity, solver.col_normal)])
+                                                         solver.dx, ctl.n_samples] + lanes + [solver.grid_mv],
+                  outputs=[solver.col_vw, solver.col_n])
+        out.append([a.numpy().copy() for a in (solver.col_vw, solver.col_n)])
     for a, b in zip(*out):
         assert np.abs(a).max() > 0
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * np.abs(a).max())
@@ -149,7 +149,7 @@ def _touched_samples(solver, control):
     bary = control.sample_bary.numpy().astype(np.float64)
     bx = control.body_x.numpy().astype(np.float64)
     p = np.einsum("si,sij->sj", bary, bx[faces[face]])
-    mass = solver.grid_mass.numpy().reshape((solver.model.n_instances,) + tuple(solver.dims))
+    mass = solver.node_mass().reshape((solver.model.n_instances,) + tuple(solver.dims))
     dims = np.asarray(solver.dims)
     offs = np.stack(np.meshgrid([0, 1, 2], [0, 1, 2], [0, 1, 2], indexing="ij"), -1).reshape(-1, 3)
     touched = np.zeros(face.size, dtype=bool)

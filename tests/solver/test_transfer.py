@@ -7,8 +7,8 @@ from solver.mpm import GarmentMaterial, MPMSolver, build_model, initial_state
 
 
 def _grid_momenta(solver):
-    m = solver.grid_mass.numpy().astype(np.float64)
-    mv = solver.grid_momentum.numpy().astype(np.float64)
+    m = solver.node_mass().astype(np.float64)
+    mv = solver.node_momentum().astype(np.float64)
     nx, ny, nz = solver.dims
     ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
     xi = np.stack([ii, jj, kk], -1).reshape(-1, 3) * solver.dx + solver.origin.numpy()[0]
