@@ -3,7 +3,7 @@
 
 import warp as wp
 
-from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, stencil_base, stencil_node, xyzw
+from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyzw
 
 
 @wp.func
@@ -38,11 +38,14 @@ def p2g_elements(
     dt: float,
     n_tris: int,
     lanes: int,
+    block_dims: wp.vec3i,
     grid_mv: wp.array(dtype=wp.vec4),
+    block_flags: wp.array(dtype=int),
 ):
     """Each element particle adds -dt dPsi/dd3 (grad w . d3) to its stencil nodes' momentum and,
     with carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity
-    gradient (one float4 atomic per node for all of it: grid_mv is momentum xyz, mass w).
+    gradient (one float4 atomic per node for all of it: grid_mv is momentum xyz, mass w), and
+    flags the node blocks it writes.
 
     The element momentum gives every node in an element's stress stencil inertia, so the
     normal-column stress never acts on a node that only a far vertex's B-spline tail reaches. The
@@ -70,6 +73,7 @@ def p2g_elements(
     wts = bspline_weights(fx)
     s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
     normal = d3[e]
+    mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:

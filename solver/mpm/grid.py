@@ -4,13 +4,14 @@ The node passes are the part of a substep whose cost follows the grid box, not t
 they are fused into one launch per substep: `update_nodes` computes v = p/m + dt g, projects it
 against the body collider, applies the attachment override, and zeroes the node's accumulators
 for the next substep's P2G and splats (so no separate clearing pass runs; the solver only clears
-explicitly after an allocation or an interrupted step). Empty nodes exit after one 16-byte read.
+explicitly after an allocation or an interrupted step). It visits only the node blocks that
+P2G flagged; an empty node there exits after one 16-byte read.
 """
 
 import warp as wp
 
 from .collider import project_on_body
-from .kernels import xyz
+from .kernels import BLOCK, xyz
 
 
 @wp.kernel
@@ -34,15 +35,18 @@ def update_nodes(
     col_n: wp.array(dtype=wp.vec4),
     att_vw: wp.array(dtype=wp.vec4),
     body_friction: wp.array(dtype=float),
-    nodes_per_instance: int,
     gravity: wp.vec3,
     dt: float,
     damping: float,
     override_share: float,
-    total_nodes: int,
+    dims: wp.vec3i,
+    block_dims: wp.vec3i,
+    total_blocks: int,
+    block_flags: wp.array(dtype=int),
     body_v: wp.array(dtype=wp.vec3),
     grid_v: wp.array(dtype=wp.vec3),
     body_x: wp.array(dtype=wp.vec3),
+    stale_flags: wp.array(dtype=int),
 ):
     """grid velocity + collider projection + attachment override of the unfused step, then clear.
     The accumulators are float4 (xyz, w): grid_mv momentum and mass, col_vw the collider samples'
@@ -54,14 +58,38 @@ def update_nodes(
     massed nodes only; an attached vertex's stencil nodes get its mass), so an empty node is
     told by its mass alone.
 
-    The same launch moves the body to the end of the substep (thread n < len(body_x): x += dt v):
+    Thread t handles node t % BLOCK^3 of node block t // BLOCK^3, and only blocks that this
+    substep's P2G flagged (block_flags) do work: every node with a sum lies in one, and every
+    node a particle reads next (G2P, element update) too. Thread 0 of a block also clears that
+    block's flag in stale_flags, the other of the two flag arrays (the previous substep's; the
+    solver swaps them each substep), so no thread clears a flag that another still reads.
+
+    The same launch moves the body to the end of the substep (thread t < len(body_x): x += dt v):
     the splats before it read the body at the start, the G2P after it at the end, and a substep
     saves a launch for it."""
-    n = wp.tid()
-    if n < body_x.shape[0]:
-        body_x[n] = body_x[n] + dt * body_v[n]
-    if n >= total_nodes:
+    t = wp.tid()
+    if t < body_x.shape[0]:
+        body_x[t] = body_x[t] + dt * body_v[t]
+    blk = t // (BLOCK * BLOCK * BLOCK)
+    if blk >= total_blocks:
         return
+    local = t - blk * (BLOCK * BLOCK * BLOCK)
+    if local == 0:
+        stale_flags[blk] = 0
+    if block_flags[blk] == 0:
+        return
+    bk = blk % block_dims[2]
+    rest = blk // block_dims[2]
+    bj = rest % block_dims[1]
+    rest = rest // block_dims[1]
+    bi = rest % block_dims[0]
+    b = rest // block_dims[0]
+    gi = bi * BLOCK + local // (BLOCK * BLOCK)
+    gj = bj * BLOCK + (local // BLOCK) % BLOCK
+    gk = bk * BLOCK + local % BLOCK
+    if gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
+        return
+    n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk
     mv = grid_mv[n]
     m = mv[3]
     if m <= 0.0:
@@ -76,7 +104,7 @@ def update_nodes(
         v = (xyz(mv) / m + dt * gravity) * wp.exp(-damping * dt)
     cw = col_vw[n]
     if cw[3] > 0.0:
-        v = project_on_body(v, xyz(col_n[n]), xyz(cw), cw[3], body_friction, n // nodes_per_instance)
+        v = project_on_body(v, xyz(col_n[n]), xyz(cw), cw[3], body_friction, b)
         col_vw[n] = wp.vec4(0.0)
         col_n[n] = wp.vec4(0.0)
     aw = att_vw[n]

@@ -295,6 +295,26 @@ def stencil_node(b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dim
     return n, w, dpos
 
 
+# Node blocks: the grid is tiled in BLOCK^3-node blocks, and P2G flags the blocks its stencils
+# touch, so the node pass visits only flagged blocks (a garment fills a small part of its box).
+BLOCK = 4
+
+
+@wp.func
+def mark_stencil_blocks(flags: wp.array(dtype=int), b: int, base: wp.vec3i, dims: wp.vec3i, block_dims: wp.vec3i,
+                        lane: int, lanes: int):
+    """Flag the (up to 8) node blocks holding the 3x3x3 stencil at `base` of instance b; this
+    lane does corners lane, lane + lanes, ... Plain stores of 1: racing writers agree."""
+    for c in range(lane, 8, lanes):
+        gi = base[0] + 2 * (c // 4)
+        gj = base[1] + 2 * ((c // 2) % 2)
+        gk = base[2] + 2 * (c % 2)
+        gi = wp.clamp(gi, 0, dims[0] - 1)
+        gj = wp.clamp(gj, 0, dims[1] - 1)
+        gk = wp.clamp(gk, 0, dims[2] - 1)
+        flags[((b * block_dims[0] + gi // BLOCK) * block_dims[1] + gj // BLOCK) * block_dims[2] + gk // BLOCK] = 1
+
+
 # Scatter kernels (P2G, splats) take `lanes`: that many threads share one particle's 27 stencil
 # nodes (thread `lane` does nodes lane, lane + lanes, ...). On a GPU a cloth's 10-20k particles
 # fill a few percent of the card, and 27 serial atomics per thread leave it waiting on latency;
@@ -314,10 +334,12 @@ def p2g_vertices(
     dt: float,
     n_verts: int,
     lanes: int,
+    block_dims: wp.vec3i,
     grid_mv: wp.array(dtype=wp.vec4),
+    block_flags: wp.array(dtype=int),
 ):
     """APIC P2G of vertex momentum and mass (grid_mv: xyz momentum, w mass), plus the impulse of
-    the Lagrangian in-plane force."""
+    the Lagrangian in-plane force; flags the node blocks it writes (block_flags)."""
     tid = wp.tid()
     p = tid // lanes
     lane = tid - p * lanes
@@ -328,6 +350,7 @@ def p2g_vertices(
     wts = bspline_weights(fx)
     m = mass[p]
     impulse = dt * xyz(force[p])
+    mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:

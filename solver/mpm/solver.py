@@ -122,6 +122,12 @@ class MPMSolver:
         self.col_vw = wp.zeros(total, dtype=wp.vec4, device=dev)  # collider: sum w v, sum w
         self.col_n = wp.zeros(total, dtype=wp.vec4, device=dev)  # collider: sum w n, unused
         self.att_vw = wp.zeros(total, dtype=wp.vec4, device=dev)  # attachment: sum w m v, sum w m
+        # node blocks P2G touched (grid.update_nodes visits only those); two arrays, swapped each
+        # substep, so that the node pass clears the previous substep's flags, not the ones it reads
+        self.block_dims = tuple(-(-d // gr.BLOCK) for d in self.dims)
+        self.n_blocks = self.block_dims[0] * self.block_dims[1] * self.block_dims[2] * self.model.n_instances
+        self.block_flags = [wp.zeros(self.n_blocks, dtype=int, device=dev) for _ in range(2)]
+        self._flag_parity = 0
         self.grid_reallocations += 1
         self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
 
@@ -240,8 +246,9 @@ class MPMSolver:
         wp.launch(
             k.p2g_vertices,
             dim=m.n_instances * m.n_verts * self.lanes,
-            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, self.origin, dims, self.dx, dt, m.n_verts, self.lanes],
-            outputs=[self.grid_mv],
+            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, self.origin, dims, self.dx, dt, m.n_verts, self.lanes,
+                    wp.vec3i(*self.block_dims)],
+            outputs=[self.grid_mv, self.block_flags[self._flag_parity]],
             device=dev,
         )
         if m.n_tris:
@@ -249,8 +256,8 @@ class MPMSolver:
                 et.p2g_elements,
                 dim=m.n_instances * m.n_tris * self.lanes,
                 inputs=[state.x, state.v, m.faces, m.n_verts, state.elem_x, state.elem_v, m.elem_mass, state.d3, self.normal_stress,
-                        int(self.config.element_momentum), self.origin, dims, self.dx, dt, m.n_tris, self.lanes],
-                outputs=[self.grid_mv],
+                        int(self.config.element_momentum), self.origin, dims, self.dx, dt, m.n_tris, self.lanes, wp.vec3i(*self.block_dims)],
+                outputs=[self.grid_mv, self.block_flags[self._flag_parity]],
                 device=dev,
             )
 
@@ -298,14 +305,16 @@ class MPMSolver:
             )
         body_x = control.body_x if control is not None else self._no_body_x
         body_v = control.body_v if control is not None else self._no_body_x
+        flags, stale = self.block_flags[self._flag_parity], self.block_flags[1 - self._flag_parity]
         wp.launch(
             gr.update_nodes,
-            dim=max(len(self.grid_v), len(body_x)),
-            inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw, m.body_friction, self.n_nodes, g, dt, self.config.damping, self.config.attachment_override_share,
-                    len(self.grid_v), body_v],
-            outputs=[self.grid_v, body_x],
+            dim=max(self.n_blocks * gr.BLOCK ** 3, len(body_x)),
+            inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw, m.body_friction, g, dt, self.config.damping,
+                    self.config.attachment_override_share, dims, wp.vec3i(*self.block_dims), self.n_blocks, flags, body_v],
+            outputs=[self.grid_v, body_x, stale],
             device=dev,
         )
+        self._flag_parity = 1 - self._flag_parity
         self._accumulators_clean = True
 
     def transfer_g2p(self, state_in: State, state_out: State, control: Control | None, dt: float):

@@ -252,3 +252,23 @@ def test_streamed_body_frames_equal_resident(monkeypatch):
     streamed = simulate_garment(*args, config=SolverConfig(margin_cells=4))
     assert np.array_equal(resident.positions, streamed.positions)
     assert resident.timing["collider_samples_splatted"] == streamed.timing["collider_samples_splatted"]
+
+
+def test_p2g_flags_every_node_block_it_writes():
+    """The node pass visits only flagged blocks: every node that P2G gave mass must lie in one,
+    on each instance's grid (two instances, garments at different places)."""
+    v, f = sheet(9, 9, 0.2, 0.2, 0.0)
+    model = build_model(v, f, [GarmentMaterial(), GarmentMaterial()])
+    solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=5))
+    state = initial_state(model, np.stack([v, v + [0.03, 0.05, -0.02]]))
+    solver.fit_grid(state)
+    solver.transfer_p2g(state, 1e-4)
+    b, bd = model.n_instances, solver.block_dims
+    mass = solver.node_mass().reshape((b,) + tuple(solver.dims))
+    flags = solver.block_flags[solver._flag_parity].numpy().reshape((b,) + bd).astype(bool)
+    massed = np.argwhere(mass > 0)
+    assert len(massed) > 100
+    blocks = massed.copy()
+    blocks[:, 1:] //= 4
+    assert flags[tuple(blocks.T)].all()
+    assert flags.mean() < 0.8  # and the flags are not simply all set
