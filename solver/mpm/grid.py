@@ -42,6 +42,7 @@ def update_nodes(
     dims: wp.vec3i,
     block_dims: wp.vec3i,
     total_blocks: int,
+    use_blocks: int,
     block_flags: wp.array(dtype=int),
     body_v: wp.array(dtype=wp.vec3),
     grid_v: wp.array(dtype=wp.vec3),
@@ -58,11 +59,13 @@ def update_nodes(
     massed nodes only; an attached vertex's stencil nodes get its mass), so an empty node is
     told by its mass alone.
 
-    Thread t handles node t % BLOCK^3 of node block t // BLOCK^3, and only blocks that this
-    substep's P2G flagged (block_flags) do work: every node with a sum lies in one, and every
+    With use_blocks (CUDA), thread t handles node t % BLOCK^3 of node block t // BLOCK^3, and
+    only blocks that this substep's P2G flagged (block_flags) do work: every node with a sum lies in one, and every
     node a particle reads next (G2P, element update) too. Thread 0 of a block also clears that
     block's flag in stale_flags, the other of the two flag arrays (the previous substep's; the
     solver swaps them each substep), so no thread clears a flag that another still reads.
+    Without (CPU: a tight box, and index arithmetic costs more there than the empty nodes),
+    thread t is node t.
 
     The same launch moves the body to the end of the substep (thread t < len(body_x): x += dt v):
     the splats before it read the body at the start, the G2P after it at the end, and a substep
@@ -70,26 +73,31 @@ def update_nodes(
     t = wp.tid()
     if t < body_x.shape[0]:
         body_x[t] = body_x[t] + dt * body_v[t]
-    blk = t // (BLOCK * BLOCK * BLOCK)
-    if blk >= total_blocks:
+    n = t
+    b = int(0)
+    if use_blocks != 0:
+        blk = t // (BLOCK * BLOCK * BLOCK)
+        if blk >= total_blocks:
+            return
+        local = t - blk * (BLOCK * BLOCK * BLOCK)
+        if local == 0:
+            stale_flags[blk] = 0
+        if block_flags[blk] == 0:
+            return
+        bk = blk % block_dims[2]
+        rest = blk // block_dims[2]
+        bj = rest % block_dims[1]
+        rest = rest // block_dims[1]
+        bi = rest % block_dims[0]
+        b = rest // block_dims[0]
+        gi = bi * BLOCK + local // (BLOCK * BLOCK)
+        gj = bj * BLOCK + (local // BLOCK) % BLOCK
+        gk = bk * BLOCK + local % BLOCK
+        if gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
+            return
+        n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk
+    elif n >= grid_mv.shape[0]:
         return
-    local = t - blk * (BLOCK * BLOCK * BLOCK)
-    if local == 0:
-        stale_flags[blk] = 0
-    if block_flags[blk] == 0:
-        return
-    bk = blk % block_dims[2]
-    rest = blk // block_dims[2]
-    bj = rest % block_dims[1]
-    rest = rest // block_dims[1]
-    bi = rest % block_dims[0]
-    b = rest // block_dims[0]
-    gi = bi * BLOCK + local // (BLOCK * BLOCK)
-    gj = bj * BLOCK + (local // BLOCK) % BLOCK
-    gk = bk * BLOCK + local % BLOCK
-    if gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
-        return
-    n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk
     mv = grid_mv[n]
     m = mv[3]
     if m <= 0.0:
@@ -104,6 +112,8 @@ def update_nodes(
         v = (xyz(mv) / m + dt * gravity) * wp.exp(-damping * dt)
     cw = col_vw[n]
     if cw[3] > 0.0:
+        if use_blocks == 0:
+            b = n // (dims[0] * dims[1] * dims[2])
         v = project_on_body(v, xyz(col_n[n]), xyz(cw), cw[3], body_friction, b)
         col_vw[n] = wp.vec4(0.0)
         col_n[n] = wp.vec4(0.0)

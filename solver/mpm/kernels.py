@@ -304,7 +304,10 @@ BLOCK = 4
 def mark_stencil_blocks(flags: wp.array(dtype=int), b: int, base: wp.vec3i, dims: wp.vec3i, block_dims: wp.vec3i,
                         lane: int, lanes: int):
     """Flag the (up to 8) node blocks holding the 3x3x3 stencil at `base` of instance b; this
-    lane does corners lane, lane + lanes, ... Plain stores of 1: racing writers agree."""
+    lane does corners lane, lane + lanes, ... Plain stores of 1: racing writers agree. An empty
+    `flags` (the node pass runs over every node: SolverConfig.node_blocks off) marks nothing."""
+    if flags.shape[0] == 0:
+        return
     for c in range(lane, 8, lanes):
         gi = base[0] + 2 * (c // 4)
         gj = base[1] + 2 * ((c // 2) % 2)
@@ -379,6 +382,18 @@ def surface_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtyp
     return bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
 
 
+@wp.func
+def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i,
+                    dx: float, v: wp.vec3, c: wp.mat33, outside: int):
+    """Stencil node q's share of a particle's APIC gather: (v + w v_i, C + w 4/dx^2 v_i dpos^T,
+    outside = 1 if the node lies off the grid)."""
+    n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+    if n < 0:
+        return v, c, 1
+    gv = grid_v[n]
+    return v + w * gv, c + (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos), outside
+
+
 @wp.kernel
 def g2p_vertices(
     x: wp.array(dtype=wp.vec3),
@@ -419,20 +434,22 @@ def g2p_vertices(
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
-    for q in range(lane, 27, wp.block_dim()):
-        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
-        if n >= 0:
-            gv = grid_v[n]
-            v += w * gv
-            c += (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos)
-        else:
-            outside = 1
+    if wp.block_dim() == 1:
+        # one thread a particle (CPU): constant loops, which Warp unrolls (2x faster there)
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, c, outside)
+    else:
+        for q in range(lane, 27, wp.block_dim()):
+            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, q, dims, dx, v, c, outside)
     if outside != 0:
         wp.atomic_or(fault, b, 4)
-    v = wp.tile_sum(wp.tile(v, preserve_type=True))[0]
-    c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
-    if lane != 0:
-        return
+    if wp.block_dim() > 1:  # a CPU block is one thread: nothing to reduce
+        v = wp.tile_sum(wp.tile(v, preserve_type=True))[0]
+        c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
+        if lane != 0:
+            return
     speed = wp.length(v)
     x_new = x[p]
     if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
@@ -487,14 +504,21 @@ def update_elements(
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
+    v = wp.vec3(0.0)
     grad_v = wp.mat33(0.0)
-    for node in range(lane, 27, wp.block_dim()):
-        n, w, dpos = stencil_node(b, base, fx, wts, node, dims, dx)
-        if n >= 0:
-            grad_v += (w * APIC_SCALE / (dx * dx)) * wp.outer(grid_v[n], dpos)
-    grad_v = wp.tile_sum(wp.tile(grad_v, preserve_type=True))[0]
-    if lane != 0:
-        return
+    outside = int(0)
+    if wp.block_dim() == 1:
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    v, grad_v, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, grad_v, outside)
+    else:
+        for node in range(lane, 27, wp.block_dim()):
+            v, grad_v, outside = gather_velocity(grid_v, b, base, fx, wts, node, dims, dx, v, grad_v, outside)
+    if wp.block_dim() > 1:
+        grad_v = wp.tile_sum(wp.tile(grad_v, preserve_type=True))[0]
+        if lane != 0:
+            return
     f = faces[e - b * n_tris]
     i0 = b * n_verts + f[0]
     i1 = b * n_verts + f[1]

@@ -64,6 +64,10 @@ class SolverConfig:
     # particle: 10-20k particles with 27 dependent reads each leave the card waiting on
     # latency), CPU 1 (Warp runs a CPU tile block as one thread).
     gather_block: int | None = None
+    # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
+    # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
+    # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
+    node_blocks: bool | None = None
 
 
 class MPMSolver:
@@ -85,6 +89,7 @@ class MPMSolver:
         self.gather_block = int(self.config.gather_block if self.config.gather_block is not None else (32 if cuda else 1))
         if self.gather_block not in (1, 32, 64, 128):
             raise ValueError(f"gather_block must be 1, 32, 64 or 128, got {self.gather_block}")
+        self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
@@ -126,7 +131,7 @@ class MPMSolver:
         # substep, so that the node pass clears the previous substep's flags, not the ones it reads
         self.block_dims = tuple(-(-d // gr.BLOCK) for d in self.dims)
         self.n_blocks = self.block_dims[0] * self.block_dims[1] * self.block_dims[2] * self.model.n_instances
-        self.block_flags = [wp.zeros(self.n_blocks, dtype=int, device=dev) for _ in range(2)]
+        self.block_flags = [wp.zeros(self.n_blocks if self.node_blocks else 0, dtype=int, device=dev) for _ in range(2)]
         self._flag_parity = 0
         self.grid_reallocations += 1
         self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
@@ -308,9 +313,10 @@ class MPMSolver:
         flags, stale = self.block_flags[self._flag_parity], self.block_flags[1 - self._flag_parity]
         wp.launch(
             gr.update_nodes,
-            dim=max(self.n_blocks * gr.BLOCK ** 3, len(body_x)),
+            dim=max(self.n_blocks * gr.BLOCK ** 3 if self.node_blocks else len(self.grid_mv), len(body_x)),
             inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw, m.body_friction, g, dt, self.config.damping,
-                    self.config.attachment_override_share, dims, wp.vec3i(*self.block_dims), self.n_blocks, flags, body_v],
+                    self.config.attachment_override_share, dims, wp.vec3i(*self.block_dims), self.n_blocks,
+                    int(self.node_blocks), flags, body_v],
             outputs=[self.grid_v, body_x, stale],
             device=dev,
         )

@@ -259,7 +259,7 @@ def test_p2g_flags_every_node_block_it_writes():
     on each instance's grid (two instances, garments at different places)."""
     v, f = sheet(9, 9, 0.2, 0.2, 0.0)
     model = build_model(v, f, [GarmentMaterial(), GarmentMaterial()])
-    solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=5))
+    solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=5, node_blocks=True))
     state = initial_state(model, np.stack([v, v + [0.03, 0.05, -0.02]]))
     solver.fit_grid(state)
     solver.transfer_p2g(state, 1e-4)
@@ -272,3 +272,13 @@ def test_p2g_flags_every_node_block_it_writes():
     blocks[:, 1:] //= 4
     assert flags[tuple(blocks.T)].all()
     assert flags.mean() < 0.8  # and the flags are not simply all set
+
+
+def test_block_node_pass_gives_the_same_motion():
+    """Visiting only flagged node blocks (the CUDA default) moves the cloth exactly as the pass
+    over every node does (the CPU default): the other nodes hold nothing."""
+    a = _drop(SolverConfig(node_blocks=False), n_frames=4)
+    b = _drop(SolverConfig(node_blocks=True), n_frames=4)
+    assert a.success.all() and b.success.all()
+    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01  # it fell onto the sphere
+    np.testing.assert_array_equal(a.positions, b.positions)
