@@ -1,70 +1,52 @@
-"""P2G of the element particles: their normal-column stress, and optionally their momentum
-(Jiang et al. 2017 give them mass; see SolverConfig.element_momentum)."""
+"""P2G of the garment's particles in one launch: the vertices (mass, APIC momentum, the impulse
+of the Lagrangian in-plane force) and the element particles (their normal-column stress and,
+optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.element_momentum)."""
 
 import warp as wp
 
-from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyzw
+from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyz, xyzw
 
 
 @wp.func
-def element_velocity_gradient(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3) -> wp.mat33:
-    """In-plane velocity gradient of the linear (FEM) field through the three vertices."""
-    e1 = x1 - x0
-    e2 = x2 - x0
-    n = wp.cross(e1, e2)
-    ln = wp.length(n)
-    if ln < 1.0e-12:
-        return wp.mat33(0.0)  # collapsed triangle: no plane to take a gradient in
-    frame = wp.matrix_from_cols(e1, e2, n / ln)
-    dv = wp.matrix_from_cols(v1 - v0, v2 - v0, wp.vec3(0.0))
-    return dv * wp.inverse(frame)
+def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                   affine: wp.array(dtype=wp.mat33), mass: wp.array(dtype=float), force: wp.array(dtype=wp.vec4),
+                   origin: wp.array(dtype=wp.vec3), dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_verts: int,
+                   grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int)):
+    """This lane's stencil nodes of vertex p: w (m (v + C dpos) + dt f) and w m."""
+    b = p // n_verts
+    local = (x[p] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    m = mass[p]
+    impulse = dt * xyz(force[p])
+    mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
+    for q in range(lane, 27, lanes):
+        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+        if n >= 0:
+            atomic_add_vec4(grid_mv, n, xyzw(w * (m * (v[p] + affine[p] * dpos) + impulse), w * m))
 
 
-@wp.kernel
-def p2g_elements(
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
-    faces: wp.array(dtype=wp.vec3i),
-    n_verts: int,
-    elem_x: wp.array(dtype=wp.vec3),
-    elem_v: wp.array(dtype=wp.vec3),
-    elem_mass: wp.array(dtype=float),
-    d3: wp.array(dtype=wp.vec3),
-    normal_stress: wp.array(dtype=wp.vec3),
-    carry_momentum: int,
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    dt: float,
-    n_tris: int,
-    lanes: int,
-    block_dims: wp.vec3i,
-    grid_mv: wp.array(dtype=wp.vec4),
-    block_flags: wp.array(dtype=int),
-):
-    """Each element particle adds -dt dPsi/dd3 (grad w . d3) to its stencil nodes' momentum and,
-    with carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity
-    gradient (one float4 atomic per node for all of it: grid_mv is momentum xyz, mass w), and
-    flags the node blocks it writes.
+@wp.func
+def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec3), elem_v: wp.array(dtype=wp.vec3),
+                    elem_mass: wp.array(dtype=float), elem_grad: wp.array(dtype=wp.mat33), d3: wp.array(dtype=wp.vec3),
+                    normal_stress: wp.array(dtype=wp.vec3), carry_momentum: int, origin: wp.array(dtype=wp.vec3),
+                    dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_tris: int,
+                    grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int)):
+    """This lane's stencil nodes of element e: -dt dPsi/dd3 (grad w . d3) and, with
+    carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity gradient
+    (element_stress computed it): one float4 atomic a node for all of it.
 
     The element momentum gives every node in an element's stress stencil inertia, so the
     normal-column stress never acts on a node that only a far vertex's B-spline tail reaches. The
     affine part keeps the transfer from damping linear velocity fields (a PIC element would add a
-    dt-dependent viscosity).
-    """
-    tid = wp.tid()
-    e = tid // lanes
-    lane = tid - e * lanes
+    dt-dependent viscosity)."""
     b = e // n_tris
     m = float(0.0)
     ve = wp.vec3(0.0)
     c = wp.mat33(0.0)
     if carry_momentum != 0:
-        f = faces[e - b * n_tris]
-        i0 = b * n_verts + f[0]
-        i1 = b * n_verts + f[1]
-        i2 = b * n_verts + f[2]
-        c = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
+        c = elem_grad[e]
         m = elem_mass[e]
         ve = elem_v[e]
     local = (elem_x[e] - origin[b]) / dx
@@ -78,3 +60,45 @@ def p2g_elements(
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
             atomic_add_vec4(grid_mv, n, xyzw((w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s, w * m))
+
+
+@wp.kernel
+def p2g_particles(
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    affine: wp.array(dtype=wp.mat33),
+    vertex_mass: wp.array(dtype=float),
+    vertex_force: wp.array(dtype=wp.vec4),
+    elem_x: wp.array(dtype=wp.vec3),
+    elem_v: wp.array(dtype=wp.vec3),
+    elem_mass: wp.array(dtype=float),
+    elem_grad: wp.array(dtype=wp.mat33),
+    d3: wp.array(dtype=wp.vec3),
+    normal_stress: wp.array(dtype=wp.vec3),
+    carry_momentum: int,
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    block_dims: wp.vec3i,
+    dx: float,
+    dt: float,
+    n_verts: int,
+    n_tris: int,
+    n_vertex_slots: int,
+    lanes: int,
+    grid_mv: wp.array(dtype=wp.vec4),
+    block_flags: wp.array(dtype=int),
+):
+    """Slots 0 .. n_vertex_slots-1 (= B*V) are the vertices, the rest the elements (B*T); `lanes`
+    threads share a slot's 27-node scatter (kernels.py). grid_mv: momentum xyz, mass w; the node
+    blocks written are flagged in block_flags. One launch for both kinds: one kernel boundary
+    less per substep, and on the CPU the same order of sums as the vertex pass before the element
+    pass."""
+    tid = wp.tid()
+    slot = tid // lanes
+    lane = tid - slot * lanes
+    if slot < n_vertex_slots:
+        scatter_vertex(slot, lane, lanes, x, v, affine, vertex_mass, vertex_force, origin, dims, block_dims, dx, dt, n_verts,
+                       grid_mv, block_flags)
+    else:
+        scatter_element(slot - n_vertex_slots, lane, lanes, elem_x, elem_v, elem_mass, elem_grad, d3, normal_stress,
+                        carry_momentum, origin, dims, block_dims, dx, dt, n_tris, grid_mv, block_flags)

@@ -216,6 +216,20 @@ def element_frame(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, d3: wp.vec3) -> wp.mat3
     return wp.matrix_from_cols(x1 - x0, x2 - x0, d3)
 
 
+@wp.func
+def element_velocity_gradient(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3, v1: wp.vec3, v2: wp.vec3) -> wp.mat33:
+    """In-plane velocity gradient of the linear (FEM) field through the three vertices."""
+    e1 = x1 - x0
+    e2 = x2 - x0
+    n = wp.cross(e1, e2)
+    ln = wp.length(n)
+    if ln < 1.0e-12:
+        return wp.mat33(0.0)  # collapsed triangle: no plane to take a gradient in
+    frame = wp.matrix_from_cols(e1, e2, n / ln)
+    dv = wp.matrix_from_cols(v1 - v0, v2 - v0, wp.vec3(0.0))
+    return dv * wp.inverse(frame)
+
+
 @wp.kernel
 def element_stress(
     x: wp.array(dtype=wp.vec3),
@@ -230,10 +244,15 @@ def element_stress(
     isotropic: wp.array(dtype=int),
     n_verts: int,
     n_tris: int,
+    v: wp.array(dtype=wp.vec3),
+    carry_momentum: int,
     vertex_force: wp.array(dtype=wp.vec4),
     normal_stress: wp.array(dtype=wp.vec3),
+    elem_grad: wp.array(dtype=wp.mat33),
 ):
-    """In-plane stress -> Lagrangian vertex forces; normal column -> element stress for the grid."""
+    """In-plane stress -> Lagrangian vertex forces; normal column -> element stress for the grid;
+    with carry_momentum, the element's FEM velocity gradient for its APIC transfer (computed
+    here once, not by each thread that shares the element's scatter)."""
     e = wp.tid()
     b = e // n_tris
     f = faces[e - b * n_tris]
@@ -254,6 +273,8 @@ def element_stress(
     atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
     atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
     normal_stress[e] = col(g, 2)
+    if carry_momentum != 0:
+        elem_grad[e] = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
 
 
 @wp.kernel
@@ -322,42 +343,6 @@ def mark_stencil_blocks(flags: wp.array(dtype=int), b: int, base: wp.vec3i, dims
 # nodes (thread `lane` does nodes lane, lane + lanes, ...). On a GPU a cloth's 10-20k particles
 # fill a few percent of the card, and 27 serial atomics per thread leave it waiting on latency;
 # lanes > 1 spreads them over more threads. lanes = 1 is the plain loop (the CPU's choice).
-
-
-@wp.kernel
-def p2g_vertices(
-    x: wp.array(dtype=wp.vec3),
-    v: wp.array(dtype=wp.vec3),
-    affine: wp.array(dtype=wp.mat33),
-    mass: wp.array(dtype=float),
-    force: wp.array(dtype=wp.vec4),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    dt: float,
-    n_verts: int,
-    lanes: int,
-    block_dims: wp.vec3i,
-    grid_mv: wp.array(dtype=wp.vec4),
-    block_flags: wp.array(dtype=int),
-):
-    """APIC P2G of vertex momentum and mass (grid_mv: xyz momentum, w mass), plus the impulse of
-    the Lagrangian in-plane force; flags the node blocks it writes (block_flags)."""
-    tid = wp.tid()
-    p = tid // lanes
-    lane = tid - p * lanes
-    b = p // n_verts
-    local = (x[p] - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    m = mass[p]
-    impulse = dt * xyz(force[p])
-    mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
-    for q in range(lane, 27, lanes):
-        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
-        if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw(w * (m * (v[p] + affine[p] * dpos) + impulse), w * m))
 
 
 @wp.func

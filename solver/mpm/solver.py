@@ -98,6 +98,7 @@ class MPMSolver:
         self.fault = wp.zeros(b, dtype=int, device=self.device)
         self.vertex_force = wp.zeros(b * model.n_verts, dtype=wp.vec4, device=self.device)  # xyz force, w unused (vector atomics)
         self.normal_stress = wp.zeros(b * model.n_tris, dtype=wp.vec3, device=self.device)
+        self.elem_grad = wp.zeros(b * model.n_tris, dtype=wp.mat33, device=self.device)  # FEM velocity gradient (element P2G)
         self.dims = (0, 0, 0)
         self.n_nodes = 0
         self.grid_reallocations = 0
@@ -236,35 +237,31 @@ class MPMSolver:
         self.vertex_force.zero_()
 
     def transfer_p2g(self, state: State, dt: float):
-        """Element stress, then P2G of vertex momentum + in-plane impulse and element stress."""
+        """Element stress, then one P2G of the vertices (momentum + in-plane impulse) and the
+        element particles (normal stress, momentum)."""
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         self._clear()
+        carry = int(self.config.element_momentum)
         if m.n_tris:
             wp.launch(
                 k.element_stress,
                 dim=m.n_instances * m.n_tris,
-                inputs=[state.x, m.faces, state.d3, m.rest_inv, m.elem_volume, m.mu, m.lam, m.gamma, m.kappa, m.isotropic, m.n_verts, m.n_tris],
-                outputs=[self.vertex_force, self.normal_stress],
+                inputs=[state.x, m.faces, state.d3, m.rest_inv, m.elem_volume, m.mu, m.lam, m.gamma, m.kappa, m.isotropic, m.n_verts, m.n_tris,
+                        state.v, carry],
+                outputs=[self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
             )
+        n_vertex_slots = m.n_instances * m.n_verts
         wp.launch(
-            k.p2g_vertices,
-            dim=m.n_instances * m.n_verts * self.lanes,
-            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, self.origin, dims, self.dx, dt, m.n_verts, self.lanes,
-                    wp.vec3i(*self.block_dims)],
+            et.p2g_particles,
+            dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes,
+            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
+                    self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
+                    m.n_verts, max(m.n_tris, 1), n_vertex_slots, self.lanes],
             outputs=[self.grid_mv, self.block_flags[self._flag_parity]],
             device=dev,
         )
-        if m.n_tris:
-            wp.launch(
-                et.p2g_elements,
-                dim=m.n_instances * m.n_tris * self.lanes,
-                inputs=[state.x, state.v, m.faces, m.n_verts, state.elem_x, state.elem_v, m.elem_mass, state.d3, self.normal_stress,
-                        int(self.config.element_momentum), self.origin, dims, self.dx, dt, m.n_tris, self.lanes, wp.vec3i(*self.block_dims)],
-                outputs=[self.grid_mv, self.block_flags[self._flag_parity]],
-                device=dev,
-            )
 
     def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
         """Grid velocity, body collider projection, attachment override (one fused node pass),
