@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import atomic_add_vec4, bspline_weights, node_index, stencil_base, stencil_node, stencil_offset, surface_velocity, xyzw
+from .kernels import atomic_add_vec4, bspline_weights, stencil_base, stencil_node, surface_velocity, xyzw
 
 
 # --------------------------------------------------------------------------- host helpers
@@ -366,26 +366,28 @@ def splat_merged_samples(
     p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
     local = (p - origin[b]) / dx
     base = stencil_base(local)
-    # nothing to do unless some of this lane's stencil nodes hold garment mass (most samples of a
-    # thin shell's box): test that before the face normals, the costly part
-    touched = int(0)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    # One pass over this lane's stencil nodes; the face normals (the costly part) are summed at
+    # the first node that holds garment mass: most samples of a thin shell's box touch none.
+    summed = int(0)
+    mult = float(0.0)
+    nrm = wp.vec3(0.0)
+    vel = wp.vec3(0.0)
     for q in range(lane, 27, lanes):
-        o = stencil_offset(q)
-        n = node_index(b, base, o[0], o[1], o[2], dims)
-        if n >= 0:
-            if grid_mv[n][3] > 0.0:
-                touched = 1
-    if touched == 0:
-        return
-    acc = wp.vec4(0.0)
-    for g in range(group_start[s], group_start[s + 1]):
-        acc += unit_face_normal(body_faces, body_x, group_faces[g])
-    mult = acc[3]
-    if mult <= 0.0:
-        return
-    nrm = wp.vec3(acc[0], acc[1], acc[2])
-    vel = surface_velocity(body_faces, body_v, sample_face[s], bc)
-    splat_to_massed_nodes(b, local, lane, lanes, dims, grid_mv, mult, vel, nrm, col_vw, col_n)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+        if n >= 0 and grid_mv[n][3] > 0.0:
+            if summed == 0:
+                acc = wp.vec4(0.0)
+                for g in range(group_start[s], group_start[s + 1]):
+                    acc += unit_face_normal(body_faces, body_x, group_faces[g])
+                mult = acc[3]
+                nrm = wp.vec3(acc[0], acc[1], acc[2])
+                vel = surface_velocity(body_faces, body_v, sample_face[s], bc)
+                summed = 1
+            if mult > 0.0:
+                atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
+                atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
 
 
 @wp.kernel
