@@ -330,8 +330,11 @@ def unit_face_normal(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dtyp
     return wp.vec4(nrm[0], nrm[1], nrm[2], 1.0)
 
 
-@wp.kernel
-def splat_merged_samples(
+@wp.func
+def splat_merged_sample(
+    slot: int,
+    lane: int,
+    lanes: int,
     sample_face: wp.array(dtype=int),
     sample_bary: wp.array(dtype=wp.vec3),
     group_start: wp.array(dtype=int),
@@ -345,21 +348,18 @@ def splat_merged_samples(
     dims: wp.vec3i,
     dx: float,
     n_samples: int,
-    lanes: int,
     grid_mv: wp.array(dtype=wp.vec4),
     col_vw: wp.array(dtype=wp.vec4),
     col_n: wp.array(dtype=wp.vec4),
 ):
-    """splat_body_samples for merged samples (merge_samples): weight k, normal sum of k faces;
-    the `lanes` threads of slot a of instance b splat sample active[a] (a < n_active[0]);
-    n_samples = launch width in slots."""
-    tid = wp.tid()
-    slot = tid // lanes
-    lane = tid - slot * lanes
+    """splat_body_samples for merged samples (merge_samples): weight k, normal sum of k faces.
+    Slot a of instance b (slot = b * n_samples + a) splats sample active[a] when a < n_active[0]
+    (on CUDA the launch covers the whole set, so a captured graph survives the per-frame change
+    of active samples)."""
     b = slot // n_samples
     a = slot - b * n_samples
     if a >= n_active[0]:
-        return  # launched over the whole set (CUDA: graph-stable); only the first n_active count
+        return
     s = active[a]
     f = body_faces[sample_face[s]]
     bc = sample_bary[s]
@@ -390,8 +390,11 @@ def splat_merged_samples(
                 atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
 
 
-@wp.kernel
-def splat_attachment(
+@wp.func
+def splat_attached_vertex(
+    slot: int,
+    lane: int,
+    lanes: int,
     x: wp.array(dtype=wp.vec3),
     vertex_mass: wp.array(dtype=float),
     att_vertex: wp.array(dtype=int),
@@ -404,15 +407,11 @@ def splat_attachment(
     dx: float,
     n_verts: int,
     n_att: int,
-    lanes: int,
     att_vw: wp.array(dtype=wp.vec4),
 ):
     """Nodes in an attached vertex's stencil collect the body velocity at that vertex, weighted by
     the vertex's mass share of the node (att_vw: xyz sum w m v, w sum w m; so update_nodes can
-    tell band nodes from cloth nodes)."""
-    tid = wp.tid()
-    slot = tid // lanes
-    lane = tid - slot * lanes
+    tell band nodes from cloth nodes). slot = b * n_att + attachment."""
     b = slot // n_att
     a = slot - b * n_att
     vel = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
@@ -426,6 +425,49 @@ def splat_attachment(
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
             atomic_add_vec4(att_vw, n, xyzw((w * m) * vel, w * m))
+
+
+@wp.kernel
+def splat_body(
+    sample_face: wp.array(dtype=int),
+    sample_bary: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=int),
+    group_faces: wp.array(dtype=int),
+    active: wp.array(dtype=int),
+    n_active: wp.array(dtype=int),
+    body_faces: wp.array(dtype=wp.vec3i),
+    body_x: wp.array(dtype=wp.vec3),
+    body_v: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    n_samples: int,
+    n_sample_slots: int,
+    x: wp.array(dtype=wp.vec3),
+    vertex_mass: wp.array(dtype=float),
+    att_vertex: wp.array(dtype=int),
+    att_tri: wp.array(dtype=int),
+    att_bary: wp.array(dtype=wp.vec3),
+    n_verts: int,
+    n_att: int,
+    lanes: int,
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
+    att_vw: wp.array(dtype=wp.vec4),
+):
+    """Both body splats in one launch (one kernel boundary less a substep): slots below
+    n_sample_slots (B x n_samples, or 0) are merged collider samples, the rest (B x n_att)
+    attached vertices; `lanes` threads share a slot's 27-node scatter."""
+    tid = wp.tid()
+    slot = tid // lanes
+    lane = tid - slot * lanes
+    if slot < n_sample_slots:
+        splat_merged_sample(slot, lane, lanes, sample_face, sample_bary, group_start, group_faces, active, n_active, body_faces,
+                            body_x, body_v, origin, dims, dx, n_samples, grid_mv, col_vw, col_n)
+    else:
+        splat_attached_vertex(slot - n_sample_slots, lane, lanes, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces, body_v,
+                              origin, dims, dx, n_verts, n_att, att_vw)
 
 
 @wp.func

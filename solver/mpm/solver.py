@@ -91,6 +91,7 @@ class MPMSolver:
             raise ValueError(f"gather_block must be 1, 32, 64 or 128, got {self.gather_block}")
         self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
+        self._no_index = wp.zeros(0, dtype=int, device=self.device)
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
         self.bounds_lo = wp.zeros((b, 3), dtype=float, device=self.device)
@@ -274,37 +275,8 @@ class MPMSolver:
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         g = wp.vec3(*(m.gravity if gravity is None else gravity))
-        if control is not None and (control.n_samples or (self._cuda and control.sample_capacity)):
-            if control.group_start is not None:
-                # CUDA: launch over the whole sample set (count on the device), so a captured graph
-                # survives the per-frame change of active samples; CPU: only the active ones
-                width = control.sample_capacity if (self._cuda and control.sample_capacity) else control.n_samples
-                wp.launch(
-                    col.splat_merged_samples,
-                    dim=m.n_instances * width * self.lanes,
-                    inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
-                            control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, width,
-                            self.lanes, self.grid_mv],
-                    outputs=[self.col_vw, self.col_n],
-                    device=dev,
-                )
-            else:
-                wp.launch(
-                    col.splat_body_samples,
-                    dim=m.n_instances * control.n_samples,
-                    inputs=[control.sample_face, control.sample_bary, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, control.n_samples, self.grid_mv],
-                    outputs=[self.col_vw, self.col_n],
-                    device=dev,
-                )
-        if control is not None and m.n_att:
-            wp.launch(
-                col.splat_attachment,
-                dim=m.n_instances * m.n_att * self.lanes,
-                inputs=[state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.body_faces, control.body_v, self.origin, dims, self.dx,
-                        m.n_verts, m.n_att, self.lanes],
-                outputs=[self.att_vw],
-                device=dev,
-            )
+        if control is not None:
+            self.splat_body(state, control)
         body_x = control.body_x if control is not None else self._no_body_x
         body_v = control.body_v if control is not None else self._no_body_x
         flags, stale = self.block_flags[self._flag_parity], self.block_flags[1 - self._flag_parity]
@@ -319,6 +291,43 @@ class MPMSolver:
         )
         self._flag_parity = 1 - self._flag_parity
         self._accumulators_clean = True
+
+    def splat_body(self, state: State, control: Control):
+        """The body's splats onto the grid after P2G: collider samples (weighted body velocity and
+        normal, on nodes that hold garment mass) and attached vertices (mass-weighted body
+        velocity). Merged samples and attachments share one launch."""
+        m, dev = self.model, self.device
+        dims = wp.vec3i(*self.dims)
+        has_samples = bool(control.n_samples or (self._cuda and control.sample_capacity))
+        merged = has_samples and control.group_start is not None
+        if has_samples and not merged:
+            wp.launch(
+                col.splat_body_samples,
+                dim=m.n_instances * control.n_samples,
+                inputs=[control.sample_face, control.sample_bary, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx,
+                        control.n_samples, self.grid_mv],
+                outputs=[self.col_vw, self.col_n],
+                device=dev,
+            )
+        # CUDA: merged samples launch over the whole set (count on the device), so a captured graph
+        # survives the per-frame change of active samples; CPU: only the active ones
+        width = (control.sample_capacity if (self._cuda and control.sample_capacity) else control.n_samples) if merged else 0
+        n_sample_slots = m.n_instances * width
+        slots = n_sample_slots + m.n_instances * m.n_att
+        if slots == 0:
+            return
+        none_i = self._no_index
+        wp.launch(
+            col.splat_body,
+            dim=slots * self.lanes,
+            inputs=[control.sample_face if merged else none_i, control.sample_bary if merged else self._no_body_x,
+                    control.group_start if merged else none_i, control.group_faces if merged else none_i,
+                    control.active if merged else none_i, control.n_active if merged else none_i,
+                    m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, max(width, 1), n_sample_slots,
+                    state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts, max(m.n_att, 1), self.lanes, self.grid_mv],
+            outputs=[self.col_vw, self.col_n, self.att_vw],
+            device=dev,
+        )
 
     def transfer_g2p(self, state_in: State, state_out: State, control: Control | None, dt: float):
         m, dev = self.model, self.device

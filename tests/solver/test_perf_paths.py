@@ -42,13 +42,8 @@ def test_merged_samples_splat_the_same_sums():
             ctl.n_active = wp.array(np.array([mf.size], dtype=np.int32), dtype=int)
         solver.transfer_p2g(state, 1e-4)
         # the sums before the fused node pass consumes (and clears) them
-        kern = col.splat_merged_samples if merged else col.splat_body_samples
-        ins = ([ctl.sample_face, ctl.sample_bary, ctl.group_start, ctl.group_faces, ctl.active, ctl.n_active] if merged
-               else [ctl.sample_face, ctl.sample_bary])
-        lanes = [1] if merged else []
-        wp.launch(kern, dim=ctl.n_samples, inputs=ins + [model.body_faces, ctl.body_x, ctl.body_v, solver.origin, wp.vec3i(*solver.dims),
-                                                         solver.dx, ctl.n_samples] + lanes + [solver.grid_mv],
-                  outputs=[solver.col_vw, solver.col_n])
+        assert (ctl.group_start is not None) == merged
+        solver.splat_body(state, ctl)
         out.append([a.numpy().copy() for a in (solver.col_vw, solver.col_n)])
     for a, b in zip(*out):
         assert np.abs(a).max() > 0
