@@ -379,6 +379,32 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx:
     return v + w * gv, c + (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos), outside
 
 
+@wp.func
+def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: int, dims: wp.vec3i, dx: float):
+    """(v, C, outside) of the particle at grid coordinate `local` on instance b's grid: the APIC
+    gather over its 27 stencil nodes. In a tiled launch the block's threads share the nodes and a
+    tile reduction adds them (every thread gets the sums); a CPU block is one thread, which runs
+    constant loops that Warp unrolls (2x faster there than the strided loop)."""
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    v = wp.vec3(0.0)
+    c = wp.mat33(0.0)
+    outside = int(0)
+    if wp.block_dim() == 1:
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, c, outside)
+    else:
+        for q in range(lane, 27, wp.block_dim()):
+            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, q, dims, dx, v, c, outside)
+        v = wp.tile_sum(wp.tile(v, preserve_type=True))[0]
+        c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
+        outside = wp.tile_max(wp.tile(outside))[0]
+    return v, c, outside
+
+
 @wp.kernel
 def g2p_vertices(
     x: wp.array(dtype=wp.vec3),
@@ -412,29 +438,11 @@ def g2p_vertices(
     stencil reads, a tile reduction sums v and C, and thread 0 writes the vertex."""
     p, lane = wp.tid()
     b = p // n_verts
-    local = (x[p] - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    v = wp.vec3(0.0)
-    c = wp.mat33(0.0)
-    outside = int(0)
-    if wp.block_dim() == 1:
-        # one thread a particle (CPU): constant loops, which Warp unrolls (2x faster there)
-        for i in range(3):
-            for j in range(3):
-                for k in range(3):
-                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, c, outside)
-    else:
-        for q in range(lane, 27, wp.block_dim()):
-            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, q, dims, dx, v, c, outside)
+    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, dims, dx)
+    if lane != 0:
+        return
     if outside != 0:
         wp.atomic_or(fault, b, 4)
-    if wp.block_dim() > 1:  # a CPU block is one thread: nothing to reduce
-        v = wp.tile_sum(wp.tile(v, preserve_type=True))[0]
-        c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
-        if lane != 0:
-            return
     speed = wp.length(v)
     x_new = x[p]
     if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
@@ -485,25 +493,9 @@ def update_elements(
     Launched tiled like g2p_vertices (one block per element, thread 0 writes)."""
     e, lane = wp.tid()
     b = e // n_tris
-    local = (elem_x[e] - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    v = wp.vec3(0.0)
-    grad_v = wp.mat33(0.0)
-    outside = int(0)
-    if wp.block_dim() == 1:
-        for i in range(3):
-            for j in range(3):
-                for k in range(3):
-                    v, grad_v, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, grad_v, outside)
-    else:
-        for node in range(lane, 27, wp.block_dim()):
-            v, grad_v, outside = gather_velocity(grid_v, b, base, fx, wts, node, dims, dx, v, grad_v, outside)
-    if wp.block_dim() > 1:
-        grad_v = wp.tile_sum(wp.tile(grad_v, preserve_type=True))[0]
-        if lane != 0:
-            return
+    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, dims, dx)
+    if lane != 0:
+        return
     f = faces[e - b * n_tris]
     i0 = b * n_verts + f[0]
     i1 = b * n_verts + f[1]
