@@ -14,6 +14,9 @@ import warp as wp
 
 from .kernels import atomic_add_vec4, bspline_weights, stencil_base, stencil_node, surface_velocity, xyzw
 
+# no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
+wp.set_module_options({"enable_backward": False})
+
 
 # --------------------------------------------------------------------------- host helpers
 

@@ -6,6 +6,9 @@ import warp as wp
 
 from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyz, xyzw
 
+# no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),

@@ -25,6 +25,9 @@ import warp as wp
 
 from .collider import inside_depth
 
+# no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
+wp.set_module_options({"enable_backward": False})
+
 MAX_OCC_CELLS = 4_000_000  # occupancy grid cap; beyond it the cube edge grows (still conservative)
 
 # layout of the per-frame pre-substep read (float64)

@@ -13,6 +13,9 @@ import warp as wp
 from .collider import project_on_body
 from .kernels import BLOCK, xyz
 
+# no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def clear_grid(

@@ -10,6 +10,9 @@ import os
 
 import warp as wp
 
+# no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
+wp.set_module_options({"enable_backward": False})
+
 # Quadratic B-spline: MLS/APIC inertia D_p = dx^2/4 I, so grad w_ip ~= w_ip * 4/dx^2 (x_i - x_p).
 APIC_SCALE = 4.0
 
