@@ -84,6 +84,26 @@ def atomic_add_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
     ...
 
 
+# Sum over the 32 threads of a warp (tree of shuffles; lane 0 gets the total). Every thread of
+# the warp must call it: the gathers launch one 32-thread block a particle. CPU: the value.
+_WARP_SUM = """
+#if defined(__CUDA_ARCH__)
+    float r = value;
+    for (int offset = 16; offset > 0; offset >>= 1)
+        r += __shfl_down_sync(0xffffffffu, r, offset);
+    return r;
+#else
+    return value;
+#endif
+"""
+
+
+@wp.func_native(_WARP_SUM)
+def warp_sum(value: float) -> float:
+    """Sum of `value` over the calling warp, in lane 0."""
+    ...
+
+
 @wp.func
 def xyzw(xyz: wp.vec3, w: float) -> wp.vec4:
     return wp.vec4(xyz[0], xyz[1], xyz[2], w)
@@ -383,28 +403,31 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx:
 
 
 @wp.func
-def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: int, dims: wp.vec3i, dx: float):
+def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: int, lanes: int, dims: wp.vec3i, dx: float):
     """(v, C, outside) of the particle at grid coordinate `local` on instance b's grid: the APIC
-    gather over its 27 stencil nodes. In a tiled launch the block's threads share the nodes and a
-    tile reduction adds them (every thread gets the sums); a CPU block is one thread, which runs
-    constant loops that Warp unrolls (2x faster there than the strided loop)."""
+    gather over its 27 stencil nodes. lanes = 1: one thread, constant loops (Warp unrolls them).
+    lanes = 32 (a 32-thread block a particle, CUDA): thread `lane` reads node `lane`, warp
+    shuffles add them up; the sums are valid in lane 0 only."""
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
-    if wp.block_dim() == 1:
+    if lanes == 1:
         for i in range(3):
             for j in range(3):
                 for k in range(3):
                     v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, c, outside)
     else:
-        for q in range(lane, 27, wp.block_dim()):
-            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, q, dims, dx, v, c, outside)
-        v = wp.tile_sum(wp.tile(v, preserve_type=True))[0]
-        c = wp.tile_sum(wp.tile(c, preserve_type=True))[0]
-        outside = wp.tile_max(wp.tile(outside))[0]
+        if lane < 27:
+            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, dx, v, c, outside)
+        v = wp.vec3(warp_sum(v[0]), warp_sum(v[1]), warp_sum(v[2]))
+        for r in range(3):
+            c[r, 0] = warp_sum(c[r, 0])
+            c[r, 1] = warp_sum(c[r, 1])
+            c[r, 2] = warp_sum(c[r, 2])
+        outside = int(warp_sum(float(outside)))
     return v, c, outside
 
 
@@ -427,6 +450,7 @@ def g2p_vertices(
     body_faces: wp.array(dtype=wp.vec3i),
     body_x: wp.array(dtype=wp.vec3),
     body_v: wp.array(dtype=wp.vec3),
+    lanes: int,
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
     affine_out: wp.array(dtype=wp.mat33),
@@ -437,11 +461,12 @@ def g2p_vertices(
     body position and velocity. body_x is the body at the end of the substep (update_nodes
     advanced it).
 
-    Launched tiled (one block per vertex, see GATHER_BLOCK): the block's threads share the 27
-    stencil reads, a tile reduction sums v and C, and thread 0 writes the vertex."""
+    Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 32 (CUDA, launched
+    with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
+    writes the vertex."""
     p, lane = wp.tid()
     b = p // n_verts
-    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, dims, dx)
+    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
     if lane != 0:
         return
     if outside != 0:
@@ -488,15 +513,16 @@ def update_elements(
     dt: float,
     n_verts: int,
     n_tris: int,
+    lanes: int,
     elem_x_out: wp.array(dtype=wp.vec3),
     elem_v_out: wp.array(dtype=wp.vec3),
     d3_out: wp.array(dtype=wp.vec3),
 ):
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
-    Launched tiled like g2p_vertices (one block per element, thread 0 writes)."""
+    Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
     e, lane = wp.tid()
     b = e // n_tris
-    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, dims, dx)
+    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
     if lane != 0:
         return
     f = faces[e - b * n_tris]

@@ -59,10 +59,10 @@ class SolverConfig:
     # demo skirt at dx 2 cm it splats 2.7x fewer samples, runs 1.5x faster on CPU, and its CD
     # against the finest setting is the same to 4 digits (bench_solver.py's sample_spacing part).
     collider_sample_spacing: float = 1.0
-    # Threads per particle in the gathers (G2P, element update): a tile block shares the 27
-    # stencil reads and sums them with a tile reduction. None = per device: CUDA 32 (one warp a
-    # particle: 10-20k particles with 27 dependent reads each leave the card waiting on
-    # latency), CPU 1 (Warp runs a CPU tile block as one thread).
+    # Threads per particle in the gathers (G2P, element update): 32 = one warp a particle, each
+    # thread reads one stencil node, warp shuffles add them (a tile_sum version measured slower
+    # than one thread a particle on an H200: bench/GPU_NOTES.md). None = per device: CUDA 32,
+    # CPU 1.
     gather_block: int | None = None
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
@@ -87,8 +87,8 @@ class MPMSolver:
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
         self.gather_block = int(self.config.gather_block if self.config.gather_block is not None else (32 if cuda else 1))
-        if self.gather_block not in (1, 32, 64, 128):
-            raise ValueError(f"gather_block must be 1, 32, 64 or 128, got {self.gather_block}")
+        if self.gather_block not in (1, 32) or (self.gather_block == 32 and not cuda):
+            raise ValueError(f"gather_block must be 1 (any device) or 32 (CUDA: a warp a particle), got {self.gather_block}")
         self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
@@ -336,26 +336,29 @@ class MPMSolver:
         follow = bool(m.n_att and control is not None)
         body_x = control.body_x if follow else self._no_body_x
         body_v = control.body_v if follow else self._no_body_x
-        wp.launch_tiled(
+        lanes = self.gather_block
+        # lanes threads a particle, in blocks of exactly `lanes` threads (one warp a particle)
+        block = {"block_dim": lanes} if lanes > 1 else {}
+        wp.launch(
             k.g2p_vertices,
-            dim=[m.n_instances * m.n_verts],
-            block_dim=self.gather_block,
+            dim=(m.n_instances * m.n_verts, lanes),
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
-                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v],
+                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes],
             outputs=[state_out.x, state_out.v, state_out.affine, self.fault],
             device=dev,
+            **block,
         )
         if m.n_tris:
-            wp.launch_tiled(
+            wp.launch(
                 k.update_elements,
-                dim=[m.n_instances * m.n_tris],
-                block_dim=self.gather_block,
+                dim=(m.n_instances * m.n_tris, lanes),
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
-                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris,
+                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes,
                 ],
                 outputs=[state_out.elem_x, state_out.elem_v, state_out.d3],
                 device=dev,
+                **block,
             )
 
     def step(self, state_in: State, state_out: State, control: Control | None, dt: float):
