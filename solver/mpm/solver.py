@@ -59,11 +59,11 @@ class SolverConfig:
     # demo skirt at dx 2 cm it splats 2.7x fewer samples, runs 1.5x faster on CPU, and its CD
     # against the finest setting is the same to 4 digits (bench_solver.py's sample_spacing part).
     collider_sample_spacing: float = 1.0
-    # Threads per particle in the gathers (G2P, element update): 32 = one warp a particle, each
-    # thread reads one stencil node, warp shuffles add them (a tile_sum version measured slower
-    # than one thread a particle on an H200: bench/GPU_NOTES.md). None = per device: CUDA 32,
-    # CPU 1.
-    gather_block: int | None = None
+    # Threads per particle in the gathers (G2P, element update): 1 = a thread a particle (the
+    # measured path); 32 (CUDA only) = one warp a particle, each thread reads one stencil node
+    # and warp shuffles add them. 32 is NOT yet measured or run on a GPU (a tile_sum version of
+    # it measured slower than 1 on an H200, bench/GPU_NOTES.md): opt in only to time it.
+    gather_block: int = 1
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -86,7 +86,7 @@ class MPMSolver:
         self.lanes = int(self.config.stencil_lanes if self.config.stencil_lanes is not None else (9 if cuda else 1))
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
-        self.gather_block = int(self.config.gather_block if self.config.gather_block is not None else (32 if cuda else 1))
+        self.gather_block = int(self.config.gather_block)
         if self.gather_block not in (1, 32) or (self.gather_block == 32 and not cuda):
             raise ValueError(f"gather_block must be 1 (any device) or 32 (CUDA: a warp a particle), got {self.gather_block}")
         self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
