@@ -256,7 +256,12 @@ def main():
             kwargs = {key.strip(): float(val) if "." in val else int(val)
                       for key, val in (item.split("=") for item in spec.split(","))}
             cfg = SolverConfig(**kwargs)
-            simulate(dress, dx, substeps, dev, 1, config=cfg)
+            try:
+                simulate(dress, dx, substeps, dev, 1, config=cfg)
+            except ValueError as err:  # a setting this device does not take (gather_block=32 on a CPU)
+                sweep.append({"config": kwargs, "not_run": str(err)})
+                print("variant", json.dumps(sweep[-1]), flush=True)
+                continue
             rv = simulate(dress, dx, substeps, dev, min(n_frames, warm + 4), config=cfg)
             st = frame_stats(rv, warm)
             k = rv.positions.shape[1]

@@ -87,8 +87,10 @@ class MPMSolver:
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
         self.gather_block = int(self.config.gather_block)
-        if self.gather_block not in (1, 32) or (self.gather_block == 32 and not cuda):
-            raise ValueError(f"gather_block must be 1 (any device) or 32 (CUDA: a warp a particle), got {self.gather_block}")
+        if self.gather_block not in (1, 32):
+            raise ValueError(f"gather_block must be 1 or 32, got {self.gather_block}")
+        if self.gather_block == 32 and not cuda:
+            raise ValueError(f"gather_block=32 (a warp a particle) needs a CUDA device, not {self.device}")
         self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
