@@ -565,15 +565,26 @@ def update_elements(
 def particle_bounds(
     x: wp.array(dtype=wp.vec3),
     n_verts: int,
+    threads_per_instance: int,
     lo: wp.array2d(dtype=float),
     hi: wp.array2d(dtype=float),
 ):
-    p = wp.tid()
-    b = p // n_verts
-    q = x[p]
-    for c in range(3):
-        wp.atomic_min(lo, b, c, q[c])
-        wp.atomic_max(hi, b, c, q[c])
+    """Garment box per instance. Thread t of instance b takes vertices t, t + T, ... (T =
+    threads_per_instance) and adds one min and one max per axis: a thread a vertex would put
+    every vertex's atomics on the same six addresses (38 us a launch on an H200 for 10k)."""
+    tid = wp.tid()
+    b = tid // threads_per_instance
+    t = tid - b * threads_per_instance
+    q_lo = wp.vec3(1.0e30)
+    q_hi = wp.vec3(-1.0e30)
+    for i in range(t, n_verts, threads_per_instance):
+        q = x[b * n_verts + i]
+        q_lo = wp.min(q_lo, q)
+        q_hi = wp.max(q_hi, q)
+    if t < n_verts:
+        for c in range(3):
+            wp.atomic_min(lo, b, c, q_lo[c])
+            wp.atomic_max(hi, b, c, q_hi[c])
 
 
 @wp.kernel

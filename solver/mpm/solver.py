@@ -158,7 +158,11 @@ class MPMSolver:
     def _measure_bounds(self, state: State):
         self.bounds_lo.fill_(1.0e30)
         self.bounds_hi.fill_(-1.0e30)
-        wp.launch(k.particle_bounds, dim=len(state.x), inputs=[state.x, self.model.n_verts, self.bounds_lo, self.bounds_hi], device=self.device)
+        # CUDA: 256 threads an instance, each folding ~V/256 vertices (coalesced) before its
+        # atomics; the CPU runs threads one by one, so one thread an instance
+        per_instance = min(256, self.model.n_verts) if self._cuda else 1
+        wp.launch(k.particle_bounds, dim=self.model.n_instances * per_instance,
+                  inputs=[state.x, self.model.n_verts, per_instance, self.bounds_lo, self.bounds_hi], device=self.device)
 
     def garment_bounds(self, state: State):
         """(lo, hi) host arrays (B, 3) of the garment's box."""
