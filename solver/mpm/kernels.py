@@ -253,6 +253,49 @@ def element_velocity_gradient(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3
     return dv * wp.inverse(frame)
 
 
+@wp.func
+def element_forces(
+    e: int,
+    i0: int,
+    i1: int,
+    i2: int,
+    x: wp.array(dtype=wp.vec3),
+    v: wp.array(dtype=wp.vec3),
+    d: wp.vec3,
+    rest_inv: wp.array(dtype=wp.mat33),
+    volume: wp.array(dtype=float),
+    mu: wp.array(dtype=float),
+    lam: wp.array(dtype=float),
+    gamma: wp.array(dtype=float),
+    kappa: wp.array(dtype=float),
+    isotropic: wp.array(dtype=int),
+    carry_momentum: int,
+    vertex_force: wp.array(dtype=wp.vec4),
+    normal_stress: wp.array(dtype=wp.vec3),
+    elem_grad: wp.array(dtype=wp.mat33),
+):
+    """Element e (vertices i0, i1, i2 at x, normal column d): in-plane stress -> Lagrangian vertex
+    forces (added to vertex_force); normal column -> element stress for the grid; with
+    carry_momentum, the element's FEM velocity gradient for its APIC transfer (computed here once,
+    not by each thread that shares the element's scatter)."""
+    fh = element_frame(x[i0], x[i1], x[i2], d) * rest_inv[e]
+    p = wp.mat33(0.0)
+    if isotropic[e] != 0:
+        p = fixed_corotated_pk1(fh, mu[e], lam[e])
+    else:
+        p = anisotropic_pk1(fh, mu[e], lam[e], gamma[e], kappa[e])
+    # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
+    g = volume[e] * p * wp.transpose(rest_inv[e])
+    f1 = -col(g, 0)
+    f2 = -col(g, 1)
+    atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
+    atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
+    atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
+    normal_stress[e] = col(g, 2)
+    if carry_momentum != 0:
+        elem_grad[e] = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
+
+
 @wp.kernel
 def element_stress(
     x: wp.array(dtype=wp.vec3),
@@ -273,31 +316,13 @@ def element_stress(
     normal_stress: wp.array(dtype=wp.vec3),
     elem_grad: wp.array(dtype=wp.mat33),
 ):
-    """In-plane stress -> Lagrangian vertex forces; normal column -> element stress for the grid;
-    with carry_momentum, the element's FEM velocity gradient for its APIC transfer (computed
-    here once, not by each thread that shares the element's scatter)."""
+    """element_forces of every element at the state (x, v, d3). Launched only when the previous
+    substep's element update did not already compute them (MPMSolver.transfer_p2g)."""
     e = wp.tid()
     b = e // n_tris
     f = faces[e - b * n_tris]
-    i0 = b * n_verts + f[0]
-    i1 = b * n_verts + f[1]
-    i2 = b * n_verts + f[2]
-    fh = element_frame(x[i0], x[i1], x[i2], d3[e]) * rest_inv[e]
-    p = wp.mat33(0.0)
-    if isotropic[e] != 0:
-        p = fixed_corotated_pk1(fh, mu[e], lam[e])
-    else:
-        p = anisotropic_pk1(fh, mu[e], lam[e], gamma[e], kappa[e])
-    # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
-    g = volume[e] * p * wp.transpose(rest_inv[e])
-    f1 = -col(g, 0)
-    f2 = -col(g, 1)
-    atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
-    atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
-    atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
-    normal_stress[e] = col(g, 2)
-    if carry_momentum != 0:
-        elem_grad[e] = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
+    element_forces(e, b * n_verts + f[0], b * n_verts + f[1], b * n_verts + f[2], x, v, d3[e], rest_inv, volume, mu, lam, gamma,
+                   kappa, isotropic, carry_momentum, vertex_force, normal_stress, elem_grad)
 
 
 @wp.kernel
@@ -451,15 +476,17 @@ def g2p_vertices(
     body_x: wp.array(dtype=wp.vec3),
     body_v: wp.array(dtype=wp.vec3),
     lanes: int,
+    clear_force: int,
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
     affine_out: wp.array(dtype=wp.mat33),
     fault: wp.array(dtype=int),
+    vertex_force: wp.array(dtype=wp.vec4),
 ):
     """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead).
     With follow_body, attached vertices (vertex_att >= 0) then ride their body triangle: grid C,
     body position and velocity. body_x is the body at the end of the substep (update_nodes
-    advanced it).
+    advanced it). With clear_force, vertex_force is zeroed for update_elements to fill.
 
     Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 32 (CUDA, launched
     with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
@@ -492,6 +519,8 @@ def g2p_vertices(
     x_out[p] = x_new
     v_out[p] = v
     affine_out[p] = c
+    if clear_force != 0:
+        vertex_force[p] = wp.vec4(0.0)  # this substep's P2G used it; update_elements adds the next
 
 
 @wp.kernel
@@ -514,11 +543,20 @@ def update_elements(
     n_verts: int,
     n_tris: int,
     lanes: int,
+    volume: wp.array(dtype=float),
+    mu: wp.array(dtype=float),
+    lam: wp.array(dtype=float),
+    carry_momentum: int,
+    stress_next: int,
     elem_x_out: wp.array(dtype=wp.vec3),
     elem_v_out: wp.array(dtype=wp.vec3),
     d3_out: wp.array(dtype=wp.vec3),
+    vertex_force: wp.array(dtype=wp.vec4),
+    normal_stress: wp.array(dtype=wp.vec3),
+    elem_grad: wp.array(dtype=wp.mat33),
 ):
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
+    With stress_next, then element_forces of the new state (g2p_vertices zeroed vertex_force).
     Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
     e, lane = wp.tid()
     b = e // n_tris
@@ -556,6 +594,10 @@ def update_elements(
     if not wp.isfinite(d[0] + d[1] + d[2]):
         d = d3[e]
     d3_out[e] = d
+    if stress_next != 0:
+        # the next substep's element stress, from this element's new state (one launch less)
+        element_forces(e, i0, i1, i2, x_new, v_new, d, rest_inv, volume, mu, lam, gamma, kappa, isotropic, carry_momentum,
+                       vertex_force, normal_stress, elem_grad)
 
 
 # --------------------------------------------------------------------------- grid placement

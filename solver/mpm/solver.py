@@ -68,6 +68,13 @@ class SolverConfig:
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
     node_blocks: bool | None = None
+    # The element update of a substep also computes the element stress of its result, which the
+    # next substep's P2G needs (one launch and one memset less a substep); element_stress then
+    # runs only for a state that no substep produced (the first, or one the caller swapped in).
+    # Off until measured: with warp-a-particle gathers (gather_block=32) only lane 0 runs the
+    # stress, which cost 4.7 ms/frame on an H200 (bench/GPU_NOTES.md); with gather_block=1 every
+    # thread does, and bench_gpu.py times it as a variant.
+    fused_stress: bool = False
 
 
 class MPMSolver:
@@ -107,6 +114,7 @@ class MPMSolver:
         self.grid_reallocations = 0
         self.substeps_since_recenter = 0
         self._accumulators_clean = True
+        self._stress_of = None  # the State whose element forces vertex_force etc. hold (fused_stress)
         self._graph = None  # (key, wp.Graph) of the last captured substep chunk (CUDA only)
         self.graph_captures = 0
         self.graph_launches = 0
@@ -241,24 +249,20 @@ class MPMSolver:
                 device=self.device,
             )
         self._accumulators_clean = False
-        self.vertex_force.zero_()
 
     def transfer_p2g(self, state: State, dt: float):
-        """Element stress, then one P2G of the vertices (momentum + in-plane impulse) and the
-        element particles (normal stress, momentum)."""
+        """Element stress (unless the previous substep's element update left it for this state:
+        SolverConfig.fused_stress), then one P2G of the vertices (momentum + in-plane impulse)
+        and the element particles (normal stress, momentum)."""
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         self._clear()
         carry = int(self.config.element_momentum)
-        if m.n_tris:
-            wp.launch(
-                k.element_stress,
-                dim=m.n_instances * m.n_tris,
-                inputs=[state.x, m.faces, state.d3, m.rest_inv, m.elem_volume, m.mu, m.lam, m.gamma, m.kappa, m.isotropic, m.n_verts, m.n_tris,
-                        state.v, carry],
-                outputs=[self.vertex_force, self.normal_stress, self.elem_grad],
-                device=dev,
-            )
+        if not (self.config.fused_stress and self._stress_of is state):
+            self.vertex_force.zero_()
+            if m.n_tris:
+                self._launch_element_stress(state, carry)
+        self._stress_of = None  # consumed by this P2G; the element update refills it (fused_stress)
         n_vertex_slots = m.n_instances * m.n_verts
         wp.launch(
             et.p2g_particles,
@@ -268,6 +272,17 @@ class MPMSolver:
                     m.n_verts, max(m.n_tris, 1), n_vertex_slots, self.lanes],
             outputs=[self.grid_mv, self.block_flags[self._flag_parity]],
             device=dev,
+        )
+
+    def _launch_element_stress(self, state: State, carry: int):
+        m = self.model
+        wp.launch(
+            k.element_stress,
+            dim=m.n_instances * m.n_tris,
+            inputs=[state.x, m.faces, state.d3, m.rest_inv, m.elem_volume, m.mu, m.lam, m.gamma, m.kappa, m.isotropic, m.n_verts, m.n_tris,
+                    state.v, carry],
+            outputs=[self.vertex_force, self.normal_stress, self.elem_grad],
+            device=self.device,
         )
 
     def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
@@ -342,6 +357,7 @@ class MPMSolver:
         follow = bool(m.n_att and control is not None)
         body_x = control.body_x if follow else self._no_body_x
         body_v = control.body_v if follow else self._no_body_x
+        fused = bool(self.config.fused_stress)
         lanes = self.gather_block
         # lanes threads a particle, in blocks of exactly `lanes` threads (one warp a particle)
         block = {"block_dim": lanes} if lanes > 1 else {}
@@ -349,8 +365,8 @@ class MPMSolver:
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
-                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes],
-            outputs=[state_out.x, state_out.v, state_out.affine, self.fault],
+                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused)],
+            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force],
             device=dev,
             **block,
         )
@@ -360,16 +376,21 @@ class MPMSolver:
                 dim=(m.n_instances * m.n_tris, lanes),
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
-                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes,
+                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
+                    int(self.config.element_momentum), int(fused),
                 ],
-                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3],
+                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
                 **block,
             )
+        self._stress_of = state_out if fused else None
 
     def step(self, state_in: State, state_out: State, control: Control | None, dt: float):
         """One substep: state_in -> state_out, and the control's body from t to t + dt (its
-        positions move by dt * body_v). The grid must have been placed (fit_grid)."""
+        positions move by dt * body_v). The grid must have been placed (fit_grid). With
+        config.fused_stress the element forces of state_out are computed here too and reused by
+        the next step if it starts from state_out: a caller that edits a State's arrays in place
+        between steps must set solver._stress_of = None."""
         if self.n_nodes == 0:
             self.fit_grid(state_in)
         elif self.substeps_since_recenter >= self.recenter_every:

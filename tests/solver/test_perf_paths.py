@@ -277,3 +277,15 @@ def test_block_node_pass_gives_the_same_motion():
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01  # it fell onto the sphere
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_stress_computed_in_the_element_update_gives_the_same_motion():
+    """fused_stress: the element update computes the next substep's element forces from its own
+    result, which is the state the next element_stress launch would read: the same motion, and
+    the first substep (no previous update) still gets its forces."""
+    a = _drop(SolverConfig(fused_stress=False), n_frames=4)
+    b = _drop(SolverConfig(fused_stress=True), n_frames=4)
+    assert a.success.all() and b.success.all()
+    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.final_d3, b.final_d3)
