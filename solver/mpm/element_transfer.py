@@ -23,11 +23,13 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     wts = bspline_weights(fx)
     m = mass[p]
     impulse = dt * xyz(force[p])
+    vp = v[p]
+    cp = affine[p]
     mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw(w * (m * (v[p] + affine[p] * dpos) + impulse), w * m))
+            atomic_add_vec4(grid_mv, n, xyzw(w * (m * (vp + cp * dpos) + impulse), w * m))
 
 
 @wp.func

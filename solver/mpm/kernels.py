@@ -65,13 +65,16 @@ def col(m: wp.mat33, j: int) -> wp.vec3:
 # `red.global.add.v4.f32`, no value comes back) where the per-component path issues four, and
 # P2G's cost is its atomics (bench/GPU_NOTES.md). Other targets (the CPU, older GPUs) add
 # component by component: the same sums.
+# The asm names no "memory" clobber, so the compiler may keep loads of other arrays in registers
+# across it: no kernel reads an accumulator back in the launch that adds to it (a kernel that
+# did would need the clobber, or a fence).
 # AVATARBAKE_VECTOR_ATOMICS=0 in the environment (read at import) keeps the per-component path
 # on every target: a way to rule the vector instruction out on an unusual toolchain or card.
 _VECTOR_ATOMICS = os.environ.get("AVATARBAKE_VECTOR_ATOMICS", "1") != "0"
 _ATOMIC_ADD_VEC4 = """
 #if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900) && VECTOR_ATOMICS
     asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};"
-                 :: "l"(wp::address(buf, i)), "f"(value[0]), "f"(value[1]), "f"(value[2]), "f"(value[3]) : "memory");
+                 :: "l"(wp::address(buf, i)), "f"(value[0]), "f"(value[1]), "f"(value[2]), "f"(value[3]));
 #else
     wp::atomic_add(wp::address(buf, i), value);
 #endif
