@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import atomic_add_vec4, bspline_weights, stencil_base, stencil_node, surface_velocity, xyzw
+from .kernels import atomic_add_vec4, bspline_weights, stencil_base, stencil_node, surface_velocity, xyz, xyzw
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -393,6 +393,83 @@ def splat_merged_sample(
                 atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
 
 
+@wp.kernel
+def prepare_samples(
+    sample_face: wp.array(dtype=int),
+    sample_bary: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=int),
+    group_faces: wp.array(dtype=int),
+    active: wp.array(dtype=int),
+    n_active: wp.array(dtype=int),
+    body_faces: wp.array(dtype=wp.vec3i),
+    body_x: wp.array(dtype=wp.vec3),
+    body_v: wp.array(dtype=wp.vec3),
+    sample_p: wp.array(dtype=wp.vec3),
+    sample_vk: wp.array(dtype=wp.vec4),
+    sample_n: wp.array(dtype=wp.vec3),
+):
+    """Active merged sample a at the body's current position: its point, its velocity and face
+    count k (xyz, w), and the sum of its k unit face normals; the same values, in the same order
+    of sums, as splat_merged_sample computes in each lane that reaches garment mass."""
+    a = wp.tid()
+    if a >= n_active[0]:
+        return
+    s = active[a]
+    f = body_faces[sample_face[s]]
+    bc = sample_bary[s]
+    sample_p[a] = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
+    acc = wp.vec4(0.0)
+    for g in range(group_start[s], group_start[s + 1]):
+        acc += unit_face_normal(body_faces, body_x, group_faces[g])
+    sample_n[a] = wp.vec3(acc[0], acc[1], acc[2])
+    sample_vk[a] = xyzw(surface_velocity(body_faces, body_v, sample_face[s], bc), acc[3])
+
+
+@wp.func
+def splat_prepared_sample(
+    slot: int,
+    lane: int,
+    lanes: int,
+    n_active: wp.array(dtype=int),
+    sample_p: wp.array(dtype=wp.vec3),
+    sample_vk: wp.array(dtype=wp.vec4),
+    sample_n: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    n_samples: int,
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
+):
+    """splat_merged_sample from prepare_samples' per-sample values (SolverConfig.prepared_samples):
+    the lanes of a sample read them instead of each summing the face normals again."""
+    b = slot // n_samples
+    a = slot - b * n_samples
+    if a >= n_active[0]:
+        return
+    local = (sample_p[a] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    loaded = int(0)
+    mult = float(0.0)
+    nrm = wp.vec3(0.0)
+    vel = wp.vec3(0.0)
+    for q in range(lane, 27, lanes):
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+        if n >= 0 and grid_mv[n][3] > 0.0:
+            if loaded == 0:
+                vk = sample_vk[a]
+                mult = vk[3]
+                vel = xyz(vk)
+                nrm = sample_n[a]
+                loaded = 1
+            if mult > 0.0:
+                atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
+                atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
+
+
 @wp.func
 def splat_attached_vertex(
     slot: int,
@@ -454,6 +531,10 @@ def splat_body(
     n_verts: int,
     n_att: int,
     lanes: int,
+    prepared: int,
+    sample_p: wp.array(dtype=wp.vec3),
+    sample_vk: wp.array(dtype=wp.vec4),
+    sample_n: wp.array(dtype=wp.vec3),
     grid_mv: wp.array(dtype=wp.vec4),
     col_vw: wp.array(dtype=wp.vec4),
     col_n: wp.array(dtype=wp.vec4),
@@ -461,11 +542,15 @@ def splat_body(
 ):
     """Both body splats in one launch (one kernel boundary less a substep): slots below
     n_sample_slots (B x n_samples, or 0) are merged collider samples, the rest (B x n_att)
-    attached vertices; `lanes` threads share a slot's 27-node scatter."""
+    attached vertices; `lanes` threads share a slot's 27-node scatter. With `prepared`, the
+    samples' points, velocities and normals come from prepare_samples."""
     tid = wp.tid()
     slot = tid // lanes
     lane = tid - slot * lanes
-    if slot < n_sample_slots:
+    if slot < n_sample_slots and prepared != 0:
+        splat_prepared_sample(slot, lane, lanes, n_active, sample_p, sample_vk, sample_n, origin, dims, dx, n_samples, grid_mv,
+                              col_vw, col_n)
+    elif slot < n_sample_slots:
         splat_merged_sample(slot, lane, lanes, sample_face, sample_bary, group_start, group_faces, active, n_active, body_faces,
                             body_x, body_v, origin, dims, dx, n_samples, grid_mv, col_vw, col_n)
     else:

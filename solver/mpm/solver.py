@@ -68,6 +68,12 @@ class SolverConfig:
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
     node_blocks: bool | None = None
+    # Merged collider samples: one launch a substep computes each active sample's point,
+    # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
+    # without, every lane of a sample that reaches garment mass sums the face normals itself (up
+    # to `stencil_lanes` times a sample). Same values either way; off until a GPU timing says
+    # the extra launch pays.
+    prepared_samples: bool = False
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
@@ -101,6 +107,8 @@ class MPMSolver:
         self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
+        self._no_vec4 = wp.zeros(0, dtype=wp.vec4, device=self.device)
+        self._sample_values = None  # (point, velocity + face count, normal sum) per merged sample slot (prepared_samples)
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
         self.bounds_lo = wp.zeros((b, 3), dtype=float, device=self.device)
@@ -338,6 +346,20 @@ class MPMSolver:
         if slots == 0:
             return
         none_i = self._no_index
+        prepared = merged and self.config.prepared_samples
+        if prepared:
+            if self._sample_values is None or len(self._sample_values[0]) != width:
+                self._sample_values = (wp.zeros(width, dtype=wp.vec3, device=dev), wp.zeros(width, dtype=wp.vec4, device=dev),
+                                       wp.zeros(width, dtype=wp.vec3, device=dev))
+            wp.launch(
+                col.prepare_samples,
+                dim=width,
+                inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
+                        control.n_active, m.body_faces, control.body_x, control.body_v],
+                outputs=list(self._sample_values),
+                device=dev,
+            )
+        sample_p, sample_vk, sample_n = self._sample_values if prepared else (self._no_body_x, self._no_vec4, self._no_body_x)
         wp.launch(
             col.splat_body,
             dim=slots * self.lanes,
@@ -345,7 +367,8 @@ class MPMSolver:
                     control.group_start if merged else none_i, control.group_faces if merged else none_i,
                     control.active if merged else none_i, control.n_active if merged else none_i,
                     m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, max(width, 1), n_sample_slots,
-                    state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts, max(m.n_att, 1), self.lanes, self.grid_mv],
+                    state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts, max(m.n_att, 1), self.lanes, int(prepared),
+                    sample_p, sample_vk, sample_n, self.grid_mv],
             outputs=[self.col_vw, self.col_n, self.att_vw],
             device=dev,
         )
