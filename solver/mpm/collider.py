@@ -250,7 +250,8 @@ def splat_to_massed_nodes(
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-        if n >= 0 and grid_mv[n][3] > 0.0:
+        # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
+        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
             atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
 
@@ -379,7 +380,8 @@ def splat_merged_sample(
     vel = wp.vec3(0.0)
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-        if n >= 0 and grid_mv[n][3] > 0.0:
+        # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
+        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if summed == 0:
                 acc = wp.vec4(0.0)
                 for g in range(group_start[s], group_start[s + 1]):
@@ -458,7 +460,8 @@ def splat_prepared_sample(
     vel = wp.vec3(0.0)
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-        if n >= 0 and grid_mv[n][3] > 0.0:
+        # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
+        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if loaded == 0:
                 vk = sample_vk[a]
                 mult = vk[3]

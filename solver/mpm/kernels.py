@@ -46,13 +46,13 @@ def stencil_base(local: wp.vec3) -> wp.vec3i:
 
 @wp.func
 def node_index(b: int, base: wp.vec3i, i: int, j: int, k: int, dims: wp.vec3i) -> int:
-    """Flat node index, or -1 when the node lies outside instance b's grid."""
+    """Flat node index, or -1 when the node lies outside instance b's grid. Written without a
+    branch (a select), so that the stencil loops built on it unroll into straight-line code."""
     gi = base[0] + i
     gj = base[1] + j
     gk = base[2] + k
-    if gi < 0 or gj < 0 or gk < 0 or gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
-        return -1
-    return ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk
+    inside = gi >= 0 and gj >= 0 and gk >= 0 and gi < dims[0] and gj < dims[1] and gk < dims[2]
+    return wp.where(inside, ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk, -1)
 
 
 @wp.func
@@ -422,12 +422,15 @@ def surface_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtyp
 def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i,
                     dx: float, v: wp.vec3, c: wp.mat33, outside: int):
     """Stencil node q's share of a particle's APIC gather: (v + w v_i, C + w 4/dx^2 v_i dpos^T,
-    outside = 1 if the node lies off the grid)."""
+    outside = 1 if the node lies off the grid).
+
+    No branch: a node off the grid reads node 0 and adds zero, so that the 27 reads of an
+    unrolled gather can be issued together instead of one memory latency after another."""
     n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
-    if n < 0:
-        return v, c, 1
-    gv = grid_v[n]
-    return v + w * gv, c + (w * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos), outside
+    inside = n >= 0
+    gv = grid_v[wp.max(n, 0)]
+    wi = wp.where(inside, w, 0.0)  # weight 0, not a skipped read: a select of the read becomes a branch again
+    return v + wi * gv, c + (wi * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos), wp.where(inside, outside, 1)
 
 
 @wp.func
