@@ -14,7 +14,8 @@ wp.set_module_options({"enable_backward": False})
 def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                    affine: wp.array(dtype=wp.mat33), mass: wp.array(dtype=float), force: wp.array(dtype=wp.vec4),
                    origin: wp.array(dtype=wp.vec3), dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_verts: int,
-                   grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int)):
+                   grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int), block_list: wp.array(dtype=int),
+                   block_count: wp.array(dtype=int)):
     """This lane's stencil nodes of vertex p: w (m (v + C dpos) + dt f) and w m."""
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
@@ -25,7 +26,7 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     impulse = dt * xyz(force[p])
     vp = v[p]
     cp = affine[p]
-    mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
+    mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
@@ -37,7 +38,8 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
                     elem_mass: wp.array(dtype=float), elem_grad: wp.array(dtype=wp.mat33), d3: wp.array(dtype=wp.vec3),
                     normal_stress: wp.array(dtype=wp.vec3), carry_momentum: int, origin: wp.array(dtype=wp.vec3),
                     dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_tris: int,
-                    grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int)):
+                    grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int), block_list: wp.array(dtype=int),
+                   block_count: wp.array(dtype=int)):
     """This lane's stencil nodes of element e: -dt dPsi/dd3 (grad w . d3) and, with
     carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity gradient
     (element_stress computed it): one float4 atomic a node for all of it.
@@ -60,7 +62,7 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
     wts = bspline_weights(fx)
     s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
     normal = d3[e]
-    mark_stencil_blocks(block_flags, b, base, dims, block_dims, lane, lanes)
+    mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
@@ -92,10 +94,12 @@ def p2g_particles(
     lanes: int,
     grid_mv: wp.array(dtype=wp.vec4),
     block_flags: wp.array(dtype=int),
+    block_list: wp.array(dtype=int),
+    block_count: wp.array(dtype=int),
 ):
     """Slots 0 .. n_vertex_slots-1 (= B*V) are the vertices, the rest the elements (B*T); `lanes`
     threads share a slot's 27-node scatter (kernels.py). grid_mv: momentum xyz, mass w; the node
-    blocks written are flagged in block_flags. One launch for both kinds: one kernel boundary
+    blocks written are flagged in block_flags (and listed, with SolverConfig.block_list). One launch for both kinds: one kernel boundary
     less per substep, and on the CPU the same order of sums as the vertex pass before the element
     pass."""
     tid = wp.tid()
@@ -103,7 +107,8 @@ def p2g_particles(
     lane = tid - slot * lanes
     if slot < n_vertex_slots:
         scatter_vertex(slot, lane, lanes, x, v, affine, vertex_mass, vertex_force, origin, dims, block_dims, dx, dt, n_verts,
-                       grid_mv, block_flags)
+                       grid_mv, block_flags, block_list, block_count)
     else:
         scatter_element(slot - n_vertex_slots, lane, lanes, elem_x, elem_v, elem_mass, elem_grad, d3, normal_stress,
-                        carry_momentum, origin, dims, block_dims, dx, dt, n_tris, grid_mv, block_flags)
+                        carry_momentum, origin, dims, block_dims, dx, dt, n_tris, grid_mv, block_flags, block_list,
+                        block_count)

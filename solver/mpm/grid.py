@@ -31,6 +31,70 @@ def clear_grid(
     att_vw[n] = wp.vec4(0.0)
 
 
+@wp.func
+def update_node(
+    n: int,
+    b: int,
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
+    att_vw: wp.array(dtype=wp.vec4),
+    body_friction: wp.array(dtype=float),
+    gravity: wp.vec3,
+    dt: float,
+    damping: float,
+    override_share: float,
+    dims: wp.vec3i,
+    grid_v: wp.array(dtype=wp.vec3),
+):
+    """Node n of instance b (-1: found from n when needed, which is rarely): velocity, collider
+    projection, attachment override, then clear."""
+    mv = grid_mv[n]
+    m = mv[3]
+    if m <= 0.0:
+        # v = 0; only element stress of a massless stencil node (element_momentum=False) can
+        # have left momentum here
+        grid_v[n] = wp.vec3(0.0)
+        if mv[0] != 0.0 or mv[1] != 0.0 or mv[2] != 0.0:
+            grid_mv[n] = wp.vec4(0.0)
+        return
+    v = wp.vec3(0.0)
+    if m > 1.0e-15:
+        v = (xyz(mv) / m + dt * gravity) * wp.exp(-damping * dt)
+    cw = col_vw[n]
+    if cw[3] > 0.0:
+        inst = b
+        if inst < 0:
+            inst = n // (dims[0] * dims[1] * dims[2])
+        v = project_on_body(v, xyz(col_n[n]), xyz(cw), cw[3], body_friction, inst)
+        col_vw[n] = wp.vec4(0.0)
+        col_n[n] = wp.vec4(0.0)
+    aw = att_vw[n]
+    if aw[3] > 0.0:
+        if aw[3] >= override_share * m:
+            v = xyz(aw) / aw[3]
+        att_vw[n] = wp.vec4(0.0)
+    grid_v[n] = v
+    grid_mv[n] = wp.vec4(0.0)
+
+
+@wp.func
+def block_node(blk: int, local: int, dims: wp.vec3i, block_dims: wp.vec3i):
+    """(flat node index or -1 past the grid's edge, instance) of node `local` of node block blk."""
+    bk = blk % block_dims[2]
+    rest = blk // block_dims[2]
+    bj = rest % block_dims[1]
+    rest = rest // block_dims[1]
+    bi = rest % block_dims[0]
+    b = rest // block_dims[0]
+    gi = bi * BLOCK + local // (BLOCK * BLOCK)
+    gj = bj * BLOCK + (local // BLOCK) % BLOCK
+    gk = bk * BLOCK + local % BLOCK
+    if gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
+        return -1, b
+    return ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk, b
+
+
 @wp.kernel
 def update_nodes(
     grid_mv: wp.array(dtype=wp.vec4),
@@ -47,10 +111,14 @@ def update_nodes(
     total_blocks: int,
     use_blocks: int,
     block_flags: wp.array(dtype=int),
+    block_list: wp.array(dtype=int),
+    block_count: wp.array(dtype=int),
+    n_threads: int,
     body_v: wp.array(dtype=wp.vec3),
     grid_v: wp.array(dtype=wp.vec3),
     body_x: wp.array(dtype=wp.vec3),
     stale_flags: wp.array(dtype=int),
+    spare_count: wp.array(dtype=int),
 ):
     """grid velocity + collider projection + attachment override of the unfused step, then clear.
     The accumulators are float4 (xyz, w): grid_mv momentum and mass, col_vw the collider samples'
@@ -62,13 +130,18 @@ def update_nodes(
     massed nodes only; an attached vertex's stencil nodes get its mass), so an empty node is
     told by its mass alone.
 
-    With use_blocks (CUDA), thread t handles node t % BLOCK^3 of node block t // BLOCK^3, and
-    only blocks that this substep's P2G flagged (block_flags) do work: every node with a sum lies in one, and every
-    node a particle reads next (G2P, element update) too. Thread 0 of a block also clears that
-    block's flag in stale_flags, the other of the two flag arrays (the previous substep's; the
-    solver swaps them each substep), so no thread clears a flag that another still reads.
-    Without (CPU: a tight box, and index arithmetic costs more there than the empty nodes),
-    thread t is node t.
+    use_blocks = 0 (CPU: a tight box, and index arithmetic costs more there than the empty
+    nodes): thread t is node t.
+    use_blocks = 1 (CUDA): thread t handles node t % BLOCK^3 of node block t // BLOCK^3, and only
+    blocks that this substep's P2G flagged (block_flags) do work: every node with a sum lies in
+    one, and every node a particle reads next (G2P, element update) too. Thread 0 of a block also
+    clears that block's flag in stale_flags, the other of the two flag arrays (the previous
+    substep's; the solver swaps them each substep), so no thread clears a flag that another
+    still reads.
+    use_blocks = 2 (SolverConfig.block_list): the n_threads threads walk the block_count[0]
+    blocks P2G listed (block_list), BLOCK^3 nodes each, and clear each listed block's flag (P2G
+    reads flags, this pass does not); thread 0 zeroes spare_count, the other list's count, for
+    the next P2G. The launch does not grow with the box.
 
     The same launch moves the body to the end of the substep (thread t < len(body_x): x += dt v):
     the splats before it read the body at the start, the G2P after it at the end, and a substep
@@ -76,54 +149,35 @@ def update_nodes(
     t = wp.tid()
     if t < body_x.shape[0]:
         body_x[t] = body_x[t] + dt * body_v[t]
-    n = t
-    b = int(0)
+    cells = BLOCK * BLOCK * BLOCK
+    if use_blocks == 2:
+        if t == 0:
+            spare_count[0] = 0
+        u = t
+        work = block_count[0] * cells
+        while u < work:
+            slot = u // cells
+            local = u - slot * cells
+            blk = block_list[slot]
+            if local == 0:
+                block_flags[blk] = 0
+            n, b = block_node(blk, local, dims, block_dims)
+            if n >= 0:
+                update_node(n, b, grid_mv, col_vw, col_n, att_vw, body_friction, gravity, dt, damping, override_share, dims, grid_v)
+            u += n_threads
+        return
     if use_blocks != 0:
-        blk = t // (BLOCK * BLOCK * BLOCK)
+        blk = t // cells
         if blk >= total_blocks:
             return
-        local = t - blk * (BLOCK * BLOCK * BLOCK)
+        local = t - blk * cells
         if local == 0:
             stale_flags[blk] = 0
         if block_flags[blk] == 0:
             return
-        bk = blk % block_dims[2]
-        rest = blk // block_dims[2]
-        bj = rest % block_dims[1]
-        rest = rest // block_dims[1]
-        bi = rest % block_dims[0]
-        b = rest // block_dims[0]
-        gi = bi * BLOCK + local // (BLOCK * BLOCK)
-        gj = bj * BLOCK + (local // BLOCK) % BLOCK
-        gk = bk * BLOCK + local % BLOCK
-        if gi >= dims[0] or gj >= dims[1] or gk >= dims[2]:
-            return
-        n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk
-    elif n >= grid_mv.shape[0]:
+        n, b = block_node(blk, local, dims, block_dims)
+        if n >= 0:
+            update_node(n, b, grid_mv, col_vw, col_n, att_vw, body_friction, gravity, dt, damping, override_share, dims, grid_v)
         return
-    mv = grid_mv[n]
-    m = mv[3]
-    if m <= 0.0:
-        # v = 0; only element stress of a massless stencil node (element_momentum=False) can
-        # have left momentum here
-        grid_v[n] = wp.vec3(0.0)
-        if mv[0] != 0.0 or mv[1] != 0.0 or mv[2] != 0.0:
-            grid_mv[n] = wp.vec4(0.0)
-        return
-    v = wp.vec3(0.0)
-    if m > 1.0e-15:
-        v = (xyz(mv) / m + dt * gravity) * wp.exp(-damping * dt)
-    cw = col_vw[n]
-    if cw[3] > 0.0:
-        if use_blocks == 0:
-            b = n // (dims[0] * dims[1] * dims[2])
-        v = project_on_body(v, xyz(col_n[n]), xyz(cw), cw[3], body_friction, b)
-        col_vw[n] = wp.vec4(0.0)
-        col_n[n] = wp.vec4(0.0)
-    aw = att_vw[n]
-    if aw[3] > 0.0:
-        if aw[3] >= override_share * m:
-            v = xyz(aw) / aw[3]
-        att_vw[n] = wp.vec4(0.0)
-    grid_v[n] = v
-    grid_mv[n] = wp.vec4(0.0)
+    if t < grid_mv.shape[0]:
+        update_node(t, -1, grid_mv, col_vw, col_n, att_vw, body_friction, gravity, dt, damping, override_share, dims, grid_v)

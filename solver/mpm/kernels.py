@@ -373,11 +373,16 @@ BLOCK = 4
 
 
 @wp.func
-def mark_stencil_blocks(flags: wp.array(dtype=int), b: int, base: wp.vec3i, dims: wp.vec3i, block_dims: wp.vec3i,
-                        lane: int, lanes: int):
+def mark_stencil_blocks(flags: wp.array(dtype=int), block_list: wp.array(dtype=int), block_count: wp.array(dtype=int), b: int,
+                        base: wp.vec3i, dims: wp.vec3i, block_dims: wp.vec3i, lane: int, lanes: int):
     """Flag the (up to 8) node blocks holding the 3x3x3 stencil at `base` of instance b; this
-    lane does corners lane, lane + lanes, ... Plain stores of 1: racing writers agree. An empty
-    `flags` (the node pass runs over every node: SolverConfig.node_blocks off) marks nothing."""
+    lane does corners lane, lane + lanes, ... An empty `flags` (the node pass runs over every
+    node: SolverConfig.node_blocks off) marks nothing.
+
+    Without a list: plain stores of 1 (racing writers agree). With one (SolverConfig.block_list),
+    the thread whose compare-and-swap turns a flag from 0 to 1 also appends the block to
+    block_list (block_count counts them), so the node pass can visit the flagged blocks alone; a
+    plain read first keeps most markings of an already flagged block off the atomics."""
     if flags.shape[0] == 0:
         return
     for c in range(lane, 8, lanes):
@@ -387,7 +392,12 @@ def mark_stencil_blocks(flags: wp.array(dtype=int), b: int, base: wp.vec3i, dims
         gi = wp.clamp(gi, 0, dims[0] - 1)
         gj = wp.clamp(gj, 0, dims[1] - 1)
         gk = wp.clamp(gk, 0, dims[2] - 1)
-        flags[((b * block_dims[0] + gi // BLOCK) * block_dims[1] + gj // BLOCK) * block_dims[2] + gk // BLOCK] = 1
+        blk = ((b * block_dims[0] + gi // BLOCK) * block_dims[1] + gj // BLOCK) * block_dims[2] + gk // BLOCK
+        if block_list.shape[0] == 0:
+            flags[blk] = 1
+        elif flags[blk] == 0:
+            if wp.atomic_cas(flags, blk, 0, 1) == 0:
+                block_list[wp.atomic_add(block_count, 0, 1)] = blk
 
 
 # Scatter kernels (P2G, splats) take `lanes`: that many threads share one particle's 27 stencil

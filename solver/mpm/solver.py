@@ -21,6 +21,9 @@ FAULT_OUTSIDE_GRID = 4
 
 # an axis that no longer fits grows to max(need, GROWTH_FACTOR x its size): fewer reallocations
 GROWTH_FACTOR = 1.1
+# block_list: the node pass runs this many node blocks' threads at once (a loop takes the rest):
+# about one wave of an H100 at 64 threads a block
+LISTED_BLOCKS_IN_FLIGHT = 4096
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
@@ -68,6 +71,11 @@ class SolverConfig:
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
     node_blocks: bool | None = None
+    # With node_blocks: P2G also lists the blocks it flags (a compare-and-swap on each flag), and
+    # the node pass walks that list with a fixed number of threads instead of launching a thread
+    # for every node of the box (most of which only read an unset flag and leave). Off until a
+    # GPU timing says the atomics cost less than the threads they save.
+    block_list: bool = False
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
@@ -151,7 +159,12 @@ class MPMSolver:
         # substep, so that the node pass clears the previous substep's flags, not the ones it reads
         self.block_dims = tuple(-(-d // gr.BLOCK) for d in self.dims)
         self.n_blocks = self.block_dims[0] * self.block_dims[1] * self.block_dims[2] * self.model.n_instances
-        self.block_flags = [wp.zeros(self.n_blocks if self.node_blocks else 0, dtype=int, device=dev) for _ in range(2)]
+        listed = self.node_blocks and self.config.block_list
+        # listed: one flag array (the node pass clears the flags of the blocks it lists) and two
+        # lists with their counts, swapped each substep (the node pass zeroes the other count)
+        self.block_flags = [wp.zeros(self.n_blocks if self.node_blocks else 0, dtype=int, device=dev) for _ in range(1 if listed else 2)]
+        self.block_lists = [wp.zeros(self.n_blocks if listed else 0, dtype=int, device=dev) for _ in range(2)]
+        self.block_counts = [wp.zeros(1, dtype=int, device=dev) for _ in range(2)]
         self._flag_parity = 0
         self.grid_reallocations += 1
         self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
@@ -256,6 +269,8 @@ class MPMSolver:
                 inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw],
                 device=self.device,
             )
+            for a in (*self.block_flags, *self.block_counts):
+                a.zero_()
         self._accumulators_clean = False
 
     def transfer_p2g(self, state: State, dt: float):
@@ -278,9 +293,14 @@ class MPMSolver:
             inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
                     self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
                     m.n_verts, max(m.n_tris, 1), n_vertex_slots, self.lanes],
-            outputs=[self.grid_mv, self.block_flags[self._flag_parity]],
+            outputs=[self.grid_mv, *self._p2g_blocks()],
             device=dev,
         )
+
+    def _p2g_blocks(self):
+        """(flags, list, count) that this substep's P2G marks."""
+        p = self._flag_parity
+        return self.block_flags[p % len(self.block_flags)], self.block_lists[p], self.block_counts[p]
 
     def _launch_element_stress(self, state: State, carry: int):
         m = self.model
@@ -308,14 +328,24 @@ class MPMSolver:
             self.splat_body(state, control)
         body_x = control.body_x if control is not None else self._no_body_x
         body_v = control.body_v if control is not None else self._no_body_x
-        flags, stale = self.block_flags[self._flag_parity], self.block_flags[1 - self._flag_parity]
+        p = self._flag_parity
+        flags, block_list, count = self._p2g_blocks()
+        listed = len(block_list) > 0
+        stale = self.block_flags[(1 - p) % len(self.block_flags)]
+        if listed:
+            mode, threads = 2, min(self.n_blocks, LISTED_BLOCKS_IN_FLIGHT) * gr.BLOCK ** 3
+        elif self.node_blocks:
+            mode, threads = 1, self.n_blocks * gr.BLOCK ** 3
+        else:
+            mode, threads = 0, len(self.grid_mv)
+        dim = max(threads, len(body_x))
         wp.launch(
             gr.update_nodes,
-            dim=max(self.n_blocks * gr.BLOCK ** 3 if self.node_blocks else len(self.grid_mv), len(body_x)),
+            dim=dim,
             inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw, m.body_friction, g, dt, self.config.damping,
                     self.config.attachment_override_share, dims, wp.vec3i(*self.block_dims), self.n_blocks,
-                    int(self.node_blocks), flags, body_v],
-            outputs=[self.grid_v, body_x, stale],
+                    mode, flags, block_list, count, dim, body_v],
+            outputs=[self.grid_v, body_x, stale, self.block_counts[1 - p]],
             device=dev,
         )
         self._flag_parity = 1 - self._flag_parity

@@ -249,31 +249,40 @@ def test_streamed_body_frames_equal_resident(monkeypatch):
     assert resident.timing["collider_samples_splatted"] == streamed.timing["collider_samples_splatted"]
 
 
-def test_p2g_flags_every_node_block_it_writes():
+@pytest.mark.parametrize("listed", [False, True])
+def test_p2g_flags_every_node_block_it_writes(listed):
     """The node pass visits only flagged blocks: every node that P2G gave mass must lie in one,
-    on each instance's grid (two instances, garments at different places)."""
+    on each instance's grid (two instances, garments at different places). With block_list, P2G
+    lists each flagged block exactly once."""
     v, f = sheet(9, 9, 0.2, 0.2, 0.0)
     model = build_model(v, f, [GarmentMaterial(), GarmentMaterial()])
-    solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=5, node_blocks=True))
+    solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=5, node_blocks=True, block_list=listed))
     state = initial_state(model, np.stack([v, v + [0.03, 0.05, -0.02]]))
     solver.fit_grid(state)
     solver.transfer_p2g(state, 1e-4)
     b, bd = model.n_instances, solver.block_dims
     mass = solver.node_mass().reshape((b,) + tuple(solver.dims))
-    flags = solver.block_flags[solver._flag_parity].numpy().reshape((b,) + bd).astype(bool)
+    flag_array, block_list, count = solver._p2g_blocks()
+    flags = flag_array.numpy().reshape((b,) + bd).astype(bool)
     massed = np.argwhere(mass > 0)
     assert len(massed) > 100
     blocks = massed.copy()
     blocks[:, 1:] //= 4
     assert flags[tuple(blocks.T)].all()
     assert flags.mean() < 0.8  # and the flags are not simply all set
+    if listed:
+        listed_blocks = block_list.numpy()[: int(count.numpy()[0])]
+        assert len(np.unique(listed_blocks)) == len(listed_blocks)
+        assert set(listed_blocks.tolist()) == set(np.flatnonzero(flags.ravel()).tolist())
 
 
-def test_block_node_pass_gives_the_same_motion():
-    """Visiting only flagged node blocks (the CUDA default) moves the cloth exactly as the pass
-    over every node does (the CPU default): the other nodes hold nothing."""
+@pytest.mark.parametrize("listed", [False, True])
+def test_block_node_pass_gives_the_same_motion(listed):
+    """Visiting only flagged node blocks (the CUDA default; with block_list, walking the list P2G
+    made) moves the cloth exactly as the pass over every node does (the CPU default): the other
+    nodes hold nothing."""
     a = _drop(SolverConfig(node_blocks=False), n_frames=4)
-    b = _drop(SolverConfig(node_blocks=True), n_frames=4)
+    b = _drop(SolverConfig(node_blocks=True, block_list=listed), n_frames=4)
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01  # it fell onto the sphere
     np.testing.assert_array_equal(a.positions, b.positions)
