@@ -430,9 +430,9 @@ def surface_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtyp
 
 @wp.func
 def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i,
-                    dx: float, v: wp.vec3, c: wp.mat33, outside: int):
-    """Stencil node q's share of a particle's APIC gather: (v + w v_i, C + w 4/dx^2 v_i dpos^T,
-    outside = 1 if the node lies off the grid).
+                    dx: float, c_scale: float, v: wp.vec3, c: wp.mat33, outside: int):
+    """Stencil node q's share of a particle's APIC gather: (v + w v_i, C + w c_scale v_i dpos^T
+    with c_scale = 4/dx^2, outside = 1 if the node lies off the grid).
 
     No branch: a node off the grid reads node 0 and adds zero, so that the 27 reads of an
     unrolled gather can be issued together instead of one memory latency after another."""
@@ -440,7 +440,7 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx:
     inside = n >= 0
     gv = grid_v[wp.max(n, 0)]
     wi = wp.where(inside, w, 0.0)  # weight 0, not a skipped read: a select of the read becomes a branch again
-    return v + wi * gv, c + (wi * APIC_SCALE / (dx * dx)) * wp.outer(gv, dpos), wp.where(inside, outside, 1)
+    return v + wi * gv, c + (wi * c_scale) * wp.outer(gv, dpos), wp.where(inside, outside, 1)
 
 
 @wp.func
@@ -452,6 +452,7 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
+    c_scale = APIC_SCALE / (dx * dx)  # once, not a division a node
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
@@ -459,10 +460,10 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
         for i in range(3):
             for j in range(3):
                 for k in range(3):
-                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, v, c, outside)
+                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, c_scale, v, c, outside)
     else:
         if lane < 27:
-            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, dx, v, c, outside)
+            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, dx, c_scale, v, c, outside)
         v = wp.vec3(warp_sum(v[0]), warp_sum(v[1]), warp_sum(v[2]))
         for r in range(3):
             c[r, 0] = warp_sum(c[r, 0])
