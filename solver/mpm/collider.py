@@ -335,6 +335,17 @@ def unit_face_normal(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dtyp
 
 
 @wp.func
+def merged_normal_and_velocity(s: int, sample_face: wp.array(dtype=int), bc: wp.vec3, group_start: wp.array(dtype=int),
+                               group_faces: wp.array(dtype=int), body_faces: wp.array(dtype=wp.vec3i),
+                               body_x: wp.array(dtype=wp.vec3), body_v: wp.array(dtype=wp.vec3)):
+    """Merged sample s: (sum of its k faces' unit normals, k) and its velocity."""
+    acc = wp.vec4(0.0)
+    for g in range(group_start[s], group_start[s + 1]):
+        acc += unit_face_normal(body_faces, body_x, group_faces[g])
+    return acc, surface_velocity(body_faces, body_v, sample_face[s], bc)
+
+
+@wp.func
 def splat_merged_sample(
     slot: int,
     lane: int,
@@ -383,12 +394,9 @@ def splat_merged_sample(
         # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
         if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if summed == 0:
-                acc = wp.vec4(0.0)
-                for g in range(group_start[s], group_start[s + 1]):
-                    acc += unit_face_normal(body_faces, body_x, group_faces[g])
+                acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
                 mult = acc[3]
-                nrm = wp.vec3(acc[0], acc[1], acc[2])
-                vel = surface_velocity(body_faces, body_v, sample_face[s], bc)
+                nrm = xyz(acc)
                 summed = 1
             if mult > 0.0:
                 atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
@@ -420,11 +428,9 @@ def prepare_samples(
     f = body_faces[sample_face[s]]
     bc = sample_bary[s]
     sample_p[a] = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
-    acc = wp.vec4(0.0)
-    for g in range(group_start[s], group_start[s + 1]):
-        acc += unit_face_normal(body_faces, body_x, group_faces[g])
-    sample_n[a] = wp.vec3(acc[0], acc[1], acc[2])
-    sample_vk[a] = xyzw(surface_velocity(body_faces, body_v, sample_face[s], bc), acc[3])
+    acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
+    sample_n[a] = xyz(acc)
+    sample_vk[a] = xyzw(vel, acc[3])
 
 
 @wp.func
