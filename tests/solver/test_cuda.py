@@ -22,3 +22,21 @@ def test_cuda_matches_cpu():
     assert gpu.success.all() and cpu.success.all()
     # GPU atomics sum in another order: agreement to float accumulation, not bitwise
     assert np.abs(gpu.positions - cpu.positions).max() < 1e-3
+
+
+@pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
+@pytest.mark.parametrize("option", [dict(gather_block=32), dict(fused_stress=True), dict(prepared_samples=True),
+                                    dict(block_list=True), dict(node_blocks=False)])
+def test_cuda_fast_paths_keep_the_motion(option):
+    """The GPU-only and opt-in paths (a warp a particle in the gathers, stress in the element
+    update, prepared collider samples, listed node blocks, and the full node pass) move the cloth
+    as the CUDA defaults do, to float accumulation order."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    frames = static_frames(sv, 5)
+    base = simulate_garment(v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40, device="cuda:0", config=SolverConfig(margin_cells=4))
+    fast = simulate_garment(v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40, device="cuda:0",
+                            config=SolverConfig(margin_cells=4, **option))
+    assert base.success.all() and fast.success.all()
+    assert np.abs(base.positions[:, -1] - base.positions[:, 0]).max() > 0.01  # it moved
+    assert np.abs(fast.positions - base.positions).max() < 1e-4
