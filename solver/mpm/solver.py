@@ -24,6 +24,8 @@ GROWTH_FACTOR = 1.1
 # block_list: the node pass runs this many node blocks' threads at once (a loop takes the rest):
 # about one wave of an H100 at 64 threads a block
 LISTED_BLOCKS_IN_FLIGHT = 4096
+# captured substep chunks kept per solver (run_substeps): a frame's chunk, and the shorter last one
+MAX_CACHED_GRAPHS = 4
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
@@ -131,7 +133,7 @@ class MPMSolver:
         self.substeps_since_recenter = 0
         self._accumulators_clean = True
         self._stress_of = None  # the State whose element forces vertex_force etc. hold (fused_stress)
-        self._graph = None  # (key, wp.Graph) of the last captured substep chunk (CUDA only)
+        self._graphs = {}  # key -> wp.Graph of captured substep chunks (CUDA only; a few, see run_substeps)
         self.graph_captures = 0
         self.graph_launches = 0
         self._cuda = cuda
@@ -168,6 +170,7 @@ class MPMSolver:
         self._flag_parity = 0
         self.grid_reallocations += 1
         self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
+        self._graphs.clear()  # they hold the old grid's buffers
 
     def node_mass(self) -> np.ndarray:
         """(B*N,) host copy of the nodes' mass as the last P2G left it (tests, diagnostics)."""
@@ -259,9 +262,10 @@ class MPMSolver:
 
     # ------------------------------------------------------------------ the step
 
-    def _clear(self):
-        # The node accumulators are zeroed by the previous substep's update_nodes (fused); a
-        # full clearing pass runs only when a P2G was not followed by a grid update.
+    def _ensure_clean(self):
+        # The node accumulators (and block flags, lists' counts) are zeroed by the previous
+        # substep's update_nodes (fused); a full clearing pass runs only when a P2G was not
+        # followed by a grid update.
         if not self._accumulators_clean:
             wp.launch(
                 gr.clear_grid,
@@ -271,6 +275,10 @@ class MPMSolver:
             )
             for a in (*self.block_flags, *self.block_counts):
                 a.zero_()
+            self._accumulators_clean = True
+
+    def _clear(self):
+        self._ensure_clean()
         self._accumulators_clean = False
 
     def transfer_p2g(self, state: State, dt: float):
@@ -412,8 +420,10 @@ class MPMSolver:
         body_v = control.body_v if follow else self._no_body_x
         fused = bool(self.config.fused_stress)
         lanes = self.gather_block
-        # lanes threads a particle, in blocks of exactly `lanes` threads (one warp a particle)
-        block = {"block_dim": lanes} if lanes > 1 else {}
+        # lanes = 32: a particle's 32 consecutive threads are one hardware warp in any block of a
+        # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
+        # its threads (32 blocks at most)
+        block = {"block_dim": 128} if lanes > 1 else {}
         wp.launch(
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),
@@ -473,21 +483,36 @@ class MPMSolver:
             return
         # a replayed graph always starts with a re-centring (harmless right after fit_grid)
         self.substeps_since_recenter = self.recenter_every if self.config.dense_box is None else 0
-        key = (float(dt), int(k), self.dims, self.grid_mv.ptr, s0.x.ptr, s1.x.ptr,
+        # A graph replays the launches its capture saw, so the key holds everything on the host
+        # side that chose them: the flag/list parity the chunk starts with (an odd k ends on the
+        # other one), whether its first substep may reuse the element forces (fused_stress), and
+        # the buffers; a graph starts from clean accumulators (a lone P2G is cleared here first).
+        self._ensure_clean()
+        p0 = self._flag_parity
+        reuse_stress = bool(self.config.fused_stress and self._stress_of is s0)
+        key = (float(dt), int(k), self.dims, self.grid_mv.ptr, s0.x.ptr, s1.x.ptr, p0, reuse_stress,
                None if control is None else (control.body_x.ptr, control.sample_face.ptr,
                                              control.sample_capacity or control.n_samples,
                                              None if control.group_start is None else control.group_start.ptr))
-        if self._graph is None or self._graph[0] != key:
+        graph = self._graphs.get(key)
+        if graph is None:
             with wp.ScopedCapture(device=self.device) as cap:
                 a, b = s0, s1
                 for _ in range(k):
                     self.step(a, b, control, dt)
                     a, b = b, a
-            self._graph = (key, cap.graph)
+            graph = cap.graph
+            if len(self._graphs) >= MAX_CACHED_GRAPHS:  # an odd k alternates two keys (parity, buffers)
+                self._graphs.pop(next(iter(self._graphs)))
+            self._graphs[key] = graph
             self.graph_captures += 1
-        wp.capture_launch(self._graph[1])
+        wp.capture_launch(graph)
         self.graph_launches += 1
         self.substeps_since_recenter = k
+        # the host side as the chunk's last substep leaves it (a replay does not run step())
+        self._flag_parity = (p0 + k) % 2
+        self._stress_of = (s1 if k % 2 else s0) if self.config.fused_stress else None
+        self._accumulators_clean = True
 
     def read_faults(self, reset: bool = True) -> np.ndarray:
         f = self.fault.numpy().copy()

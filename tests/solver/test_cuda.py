@@ -40,3 +40,20 @@ def test_cuda_fast_paths_keep_the_motion(option):
     assert base.success.all() and fast.success.all()
     assert np.abs(base.positions[:, -1] - base.positions[:, 0]).max() > 0.01  # it moved
     assert np.abs(fast.positions - base.positions).max() < 1e-4
+
+
+@pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
+@pytest.mark.parametrize("option", [dict(), dict(block_list=True), dict(fused_stress=True)])
+def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
+    """A chunk of an odd number of substeps ends on the other flag/list parity (and, with
+    fused_stress, on the other state): replayed graphs must pick up where the last one left off,
+    as plain launches do."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    args = (v, f, None, sf, static_frames(sv, 4), 25.0, CLOTH, 0.025, 21)
+    cfg = dict(margin_cells=4, recenter_every=3, **option)
+    g = simulate_garment(*args, device="cuda:0", config=SolverConfig(**cfg))
+    p = simulate_garment(*args, device="cuda:0", config=SolverConfig(cuda_graphs=False, **cfg))
+    assert g.timing["graph_launches"] > 3 * g.timing["graph_captures"]  # replayed, not only captured
+    assert g.success.all() and p.success.all()
+    np.testing.assert_allclose(g.positions, p.positions, atol=1e-4)
