@@ -8,8 +8,8 @@ Before the substeps of a frame:
     the former numpy `collider.cull_faces`). Three float64 numbers come back (the step count
     needs them on the host).
   * collider sample selection (`BodySamples`, the run's merged set): sample world positions, the
-    box test and the near-garment test (a coarse occupancy grid of the garment's particles,
-    cube edge >= the radius, dilated by one cube), compacted into `active` by an exclusive
+    box test and the near-garment test (an occupancy grid of the garment's particles, cube
+    edge a third of the radius, dilated by three cubes), compacted into `active` by an exclusive
     prefix sum: ascending sample order, deterministic, no host work.
 After the substeps:
   * success checks: non-finite flag, max edge stretch over the judged edges (float64 ratio of
@@ -29,6 +29,10 @@ from .collider import inside_depth
 wp.set_module_options({"enable_backward": False})
 
 MAX_OCC_CELLS = 4_000_000  # occupancy grid cap; beyond it the cube edge grows (still conservative)
+# The near-garment test dilates the garment's occupancy by `radius` in cubes of radius / this: it
+# keeps every point within the radius and none beyond radius * (1 + 1/this) (1: up to twice the
+# radius, which kept 1.3x the samples of 3 on the bench dress; the splat's cost follows them).
+OCC_CUBES_PER_RADIUS = 3
 
 # layout of the per-frame pre-substep read (float64)
 PRE_TRAVEL2, PRE_VBODY2, PRE_FACES, PRE_SIZE = 0, 1, 2, 3
@@ -162,7 +166,7 @@ def mark_anchors(
         o = b * n_verts
         p = (x[o + f[0]] + x[o + f[1]] + x[o + f[2]]) / 3.0
     q = (p - lo) * inv_c
-    # clamp: an anchor always lands in the grid (its cube is >= 1 cube from the border)
+    # clamp: an anchor always lands in the grid (its cube is >= the dilation from the border)
     i = wp.clamp(int(wp.floor(q[0])), 0, span[0] - 1)
     j = wp.clamp(int(wp.floor(q[1])), 0, span[1] - 1)
     k = wp.clamp(int(wp.floor(q[2])), 0, span[2] - 1)
@@ -170,24 +174,22 @@ def mark_anchors(
 
 
 @wp.kernel
-def dilate_occupancy(occ: wp.array(dtype=int), span: wp.vec3i, dil: wp.array(dtype=int)):
-    """dil = occupancy dilated by one cube (27-neighbourhood)."""
+def dilate_along_axis(src: wp.array(dtype=int), span: wp.vec3i, axis: int, reach: int, dst: wp.array(dtype=int)):
+    """dst = src dilated by `reach` cubes along one axis; three passes (x, y, z) dilate by a
+    (2 reach + 1)^3 block at 3 (2 reach + 1) reads a cube instead of its volume."""
     c = wp.tid()
     i = c // (span[1] * span[2])
     r = c - i * span[1] * span[2]
     j = r // span[2]
     k = r - j * span[2]
+    at = wp.vec3i(i, j, k)
+    stride = wp.where(axis == 0, span[1] * span[2], wp.where(axis == 1, span[2], 1))
+    lo = wp.max(at[axis] - reach, 0) - at[axis]
+    hi = wp.min(at[axis] + reach, span[axis] - 1) - at[axis]
     hit = int(0)
-    for a in range(-1, 2):
-        for b in range(-1, 2):
-            for d in range(-1, 2):
-                ii = i + a
-                jj = j + b
-                kk = k + d
-                if ii >= 0 and jj >= 0 and kk >= 0 and ii < span[0] and jj < span[1] and kk < span[2]:
-                    if occ[(ii * span[1] + jj) * span[2] + kk] != 0:
-                        hit = 1
-    dil[c] = hit
+    for d in range(lo, hi + 1):
+        hit = hit | src[c + d * stride]
+    dst[c] = hit
 
 
 @wp.kernel
@@ -328,17 +330,17 @@ def pack_frame_stats(
 # --------------------------------------------------------------------------- host drivers
 
 
-def occupancy_cube(extent: np.ndarray, radius: float):
-    """(cube edge, span (3,)) of the occupancy grid over a box of this extent: the edge is the
-    radius (+0.1 %: float32 cube indices) or larger where the grid would exceed MAX_OCC_CELLS;
-    span leaves one empty cube layer beyond the dilation on each side."""
+def occupancy_cube(extent: np.ndarray, radius: float, per_radius: int = OCC_CUBES_PER_RADIUS):
+    """(cube edge, span (3,)) of the occupancy grid over a box of this extent: the edge is
+    radius / per_radius (+0.1 %: float32 cube indices) or larger where the grid would exceed
+    MAX_OCC_CELLS; span leaves one empty cube layer beyond the dilation on each side."""
     ext = np.maximum(np.asarray(extent, dtype=np.float64), 0.0)
-    c = max(float(radius), 1e-9) * 1.001
-    span = np.floor(ext / c).astype(np.int64) + 3
+    c = max(float(radius), 1e-9) / per_radius * 1.001
+    span = np.floor(ext / c).astype(np.int64) + 2 * per_radius + 1
     cells = int(np.prod(span))
     if cells > MAX_OCC_CELLS:  # a huge box: coarser cubes (keeps a superset)
         c *= (cells / MAX_OCC_CELLS) ** (1.0 / 3.0) * 1.01
-        span = np.floor(ext / c).astype(np.int64) + 3
+        span = np.floor(ext / c).astype(np.int64) + 2 * per_radius + 1
     return c, span
 
 
@@ -460,24 +462,27 @@ class FrameDevice:
         wp.copy(samples.n_active, self.counts, 0, 0, 1)
 
     def _occupancy(self, x: wp.array, x_lo: np.ndarray, x_hi: np.ndarray, radius: float):
-        """Occupancy grid (cube edge >= radius) of the garment's particles, dilated by one cube:
-        every point within L-inf `radius` of a vertex or element centroid lands in a marked cube."""
+        """Occupancy grid (cube edge >= radius / OCC_CUBES_PER_RADIUS) of the garment's
+        particles, dilated by OCC_CUBES_PER_RADIUS cubes: every point within L-inf `radius` of a
+        vertex or element centroid lands in a marked cube (self.dil)."""
         dev, m = self.device, self.model
-        c, span = occupancy_cube(x_hi - x_lo, radius)
+        reach = OCC_CUBES_PER_RADIUS
+        c, span = occupancy_cube(x_hi - x_lo, radius, reach)
         cells = int(np.prod(span))
-        lo = (x_lo - c).astype(np.float32)
+        lo = (x_lo - reach * c).astype(np.float32)
         if self.occ is None or self.occ.shape[0] < cells:
             cap = max(cells, 1024)
             self.occ = wp.zeros(cap, dtype=int, device=dev)
             self.dil = wp.zeros(cap, dtype=int, device=dev)
-        occ = self.occ[:cells]
+        occ, dil = self.occ[:cells], self.dil[:cells]
         occ.zero_()
         spv = wp.vec3i(int(span[0]), int(span[1]), int(span[2]))
         inv_c = float(np.float32(1.0 / c))
         n_anchor = m.n_instances * (m.n_verts + m.n_tris)
         wp.launch(mark_anchors, dim=n_anchor,
                   inputs=[x, m.faces, m.n_verts, max(m.n_tris, 1), m.n_instances * m.n_verts, wp.vec3(*lo), inv_c, spv, occ], device=dev)
-        wp.launch(dilate_occupancy, dim=cells, inputs=[occ, spv, self.dil], device=dev)
+        for axis, (src, dst) in enumerate(((occ, dil), (dil, occ), (occ, dil))):
+            wp.launch(dilate_along_axis, dim=cells, inputs=[src, spv, axis, reach, dst], device=dev)
         return wp.vec3(*lo), inv_c, spv, cells
 
     # ------------------------------------------------------------------ after the substeps

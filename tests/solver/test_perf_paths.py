@@ -166,7 +166,7 @@ def _selection_run(monkeypatch):
     sv, sf = icosphere(3, 0.3, center=(0.0, -0.3, 0.0))
     v, f = sheet(9, 9, 0.16, 0.16, 0.03)
     frames = np.stack([sv + [0.0, 0.02 * n, 0.0] for n in range(6)])  # 0.5 m/s up into the sheet
-    rec = {"active": [], "old": [], "touched": [], "size": None}
+    rec = {"active": [], "old": [], "touched": [], "reach": [], "size": None}
     select, update = fdm.FrameDevice.select, sm.MPMSolver.grid_update
 
     def select_and_record(self, samples, x, x_lo, x_hi, pad, radius, use_near, control):
@@ -180,6 +180,10 @@ def _selection_run(monkeypatch):
         xs = x.numpy().reshape(self.b, -1, 3)
         anchors = np.concatenate([xs.reshape(-1, 3), xs[:, self.model.faces_np].mean(axis=2).reshape(-1, 3)])
         rec["old"].append(keep & col.near_points_mask(pts, anchors, radius))
+        if use_near:  # the kept samples' L-inf distance to the nearest anchor, against the radius
+            kept = pts[rec["active"][-1]]
+            gap = np.abs(kept[:, None, :] - anchors[None, :, :]).max(axis=2).min(axis=1) if kept.size else np.zeros(0)
+            rec["reach"].append(float(gap.max(initial=0.0)) / radius)
         rec["touched"].append(np.zeros(samples.size, dtype=bool))
 
     def update_and_record(self, state, control, dt, gravity=None):
@@ -199,6 +203,8 @@ def test_device_selection_keeps_every_sample_that_reaches_garment_mass(monkeypat
     garment mass in some substep of a frame (and so every such sample the former numpy rule
     kept) is in that frame's device-selected active list; the list is ascending (the order the
     host rule produced) and the same run to run."""
+    from solver.mpm import frame_device as fdm
+
     r, rec = _selection_run(monkeypatch)
     assert r.success.all()
     touched_any = 0
@@ -211,6 +217,8 @@ def test_device_selection_keeps_every_sample_that_reaches_garment_mass(monkeypat
         touched_any += int(touched.sum())
         assert active.size < 0.5 * rec["size"]  # the far side of the sphere is culled
     assert touched_any > 0  # the body did reach the sheet
+    # and tight: cubes of radius / k dilated by k cubes keep nothing beyond radius (1 + 1/k)
+    assert rec["reach"] and max(rec["reach"]) <= 1.0 + 1.0 / fdm.OCC_CUBES_PER_RADIUS + 1e-3, rec["reach"]
     _, again = _selection_run(monkeypatch)
     assert all(np.array_equal(a, b) for a, b in zip(rec["active"], again["active"]))
 
