@@ -357,12 +357,20 @@ def stencil_offset(q: int) -> wp.vec3i:
 
 
 @wp.func
+def axis_weight(w0: float, w1: float, w2: float, i: int) -> float:
+    """w_i of one axis, picked by selects: indexing a matrix with a run-time i put the weights
+    in local memory (sm_90 PTX: three ld.local a node in the scatter and gather loops)."""
+    return wp.where(i == 0, w0, wp.where(i == 1, w1, w2))
+
+
+@wp.func
 def stencil_node(b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i, dx: float):
     """Stencil node q of a particle: (flat node index or -1 outside the grid, B-spline weight,
     node position minus particle position [m])."""
     o = stencil_offset(q)
     n = node_index(b, base, o[0], o[1], o[2], dims)
-    w = wts[0, o[0]] * wts[1, o[1]] * wts[2, o[2]]
+    w = (axis_weight(wts[0, 0], wts[0, 1], wts[0, 2], o[0]) * axis_weight(wts[1, 0], wts[1, 1], wts[1, 2], o[1])
+         * axis_weight(wts[2, 0], wts[2, 1], wts[2, 2], o[2]))
     dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
     return n, w, dpos
 
