@@ -91,6 +91,12 @@ class SolverConfig:
     # stress, which cost 4.7 ms/frame on an H200 (bench/GPU_NOTES.md); with gather_block=1 every
     # thread does, and bench_gpu.py times it as a variant.
     fused_stress: bool = False
+    # CUDA threads per block of the kernels that run a thread a particle (G2P, element update,
+    # element stress, prepared samples): with Warp's 256, the bench dress's 10k vertices filled
+    # 40 blocks, i.e. 40 of an H100's 132 multiprocessors, and these kernels wait on memory
+    # latency, which more multiprocessors hide in parallel. 64 spreads them over all of them;
+    # bench_gpu.py times 256 as a variant. CPU: unused.
+    particle_block: int = 64
 
 
 class MPMSolver:
@@ -114,6 +120,10 @@ class MPMSolver:
             raise ValueError(f"gather_block must be 1 or 32, got {self.gather_block}")
         if self.gather_block == 32 and not cuda:
             raise ValueError(f"gather_block=32 (a warp a particle) needs a CUDA device, not {self.device}")
+        if not (32 <= self.config.particle_block <= 1024 and self.config.particle_block % 32 == 0):
+            raise ValueError(f"particle_block must be a multiple of 32 in 32..1024, got {self.config.particle_block}")
+        # launch options of the thread-a-particle kernels (CUDA only; the CPU runs threads in turn)
+        self._particle_launch = {"block_dim": int(self.config.particle_block)} if cuda else {}
         self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
@@ -319,6 +329,7 @@ class MPMSolver:
                     state.v, carry],
             outputs=[self.vertex_force, self.normal_stress, self.elem_grad],
             device=self.device,
+            **self._particle_launch,
         )
 
     def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
@@ -396,6 +407,7 @@ class MPMSolver:
                         control.n_active, m.body_faces, control.body_x, control.body_v],
                 outputs=list(self._sample_values),
                 device=dev,
+                **self._particle_launch,
             )
         sample_p, sample_vk, sample_n = self._sample_values if prepared else (self._no_body_x, self._no_vec4, self._no_body_x)
         wp.launch(
@@ -423,7 +435,7 @@ class MPMSolver:
         # lanes = 32: a particle's 32 consecutive threads are one hardware warp in any block of a
         # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
         # its threads (32 blocks at most)
-        block = {"block_dim": 128} if lanes > 1 else {}
+        block = {"block_dim": 128} if lanes > 1 else self._particle_launch
         wp.launch(
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),

@@ -316,3 +316,13 @@ def test_prepared_samples_give_the_same_motion():
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+@pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(stencil_lanes=0)])
+def test_launch_shape_settings_are_checked(option):
+    """A launch shape the device cannot run is refused with the setting's name (gather_block=32
+    needs CUDA; a block must be a multiple of a 32-thread warp, at most 1024 threads)."""
+    v, f = sheet(4, 4, 0.1, 0.1, 0.1)
+    model = build_model(v, f, [CLOTH])
+    with pytest.raises(ValueError, match=next(iter(option))):
+        MPMSolver(model, 0.02, SolverConfig(**option))
