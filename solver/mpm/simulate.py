@@ -15,6 +15,10 @@ from .model import Control, build_model, clone_state, initial_state
 from .solver import FAULT_CFL, FAULT_NONFINITE, FAULT_OUTSIDE_GRID, MPMSolver, SolverConfig
 
 STRETCH_LIMIT = 3.0  # DESIGN.md success definition: no edge beyond 3x its rest length
+# check_every 0/None: times a frame whose garment reached the grid's edge is run again (each time
+# on a grid padded for twice the spread the last attempt reached) before its result is kept with
+# the warning
+MAX_FRAME_RETRIES = 2
 
 
 @dataclasses.dataclass
@@ -310,86 +314,111 @@ def simulate_garment(
     st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
     x_np, v_np = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(vel[:, 0])
     record(0, st, x_np)
+    # check_every 0/None: no host check inside a frame. The grid is sized at the frame's start for
+    # the frame's growth; should the garment still reach the grid's edge (G2P's outside-grid
+    # fault: a stencil lost nodes), the frame is run again from its start on a grown grid.
+    in_frame_checks = bool(cfg.check_every)
+    frame_start = None if in_frame_checks else clone_state(s0)
+    frame_retries = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        v_garment = col.max_speed(v_np) + g * frame_dt
-        dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
-        near_body = model.n_body_faces > 0
-        solver.fit_grid(s0, expected_growth=spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est))
-        # Body faces that can reach any instance's grid during this frame (device: the grid box
-        # from the origins, the face cull, the body's collider inputs and top speeds).
-        reach = v_garment * frame_dt + 2.0 * dx
-        top = (np.asarray(solver.dims) - 1) * solver.dx
-        travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
-                                                        probe.points if fd.do_depth else None)
-        # samples are laid at the frame's start: keep those the body can carry into the box
-        travel = math.sqrt(travel2) * frame_dt
-        v_body = math.sqrt(v_body2)
-        # A sample splats to nodes within 1.5 dx of it; a garment particle (vertex or element
-        # centroid) reads nodes within 1.5 dx. Over the frame the body moves <= travel, the
-        # garment <= max(its speed, the body's) * frame_dt; +1 dx slack. Farther samples cannot
-        # touch a node that carries garment mass during this frame.
-        radius = 4.0 * dx + travel + max(v_garment, v_body) * frame_dt
-        if samples is not None:
-            # the run's merged sample set (laid once): this frame's active samples, selected and
-            # compacted on the device (frame_device.FrameDevice.select)
-            xs = x_np.reshape(-1, 3)
-            x_lo, x_hi = (xs.min(axis=0), xs.max(axis=0)) if xs.size else (np.zeros(3), np.zeros(3))
-            fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
-                      bool(cfg.cull_samples and xs.size), control)
-            # CUDA: the splat is launched over the whole set (count on the device, read with the
-            # frame's results); CPU: over the active ones (a read here costs nothing)
-            control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
-        else:
-            # per-frame sample laying (merge off, or a body too fine to lay once): host path
-            bx0 = frames[n]
-            glo, ghi = solver.grid_box()
-            box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
-            fids = col.cull_faces(bx0, frames[n + 1], model.body_faces_np, box_lo, box_hi)
-            anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
-            sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, spacing, lo=box_lo - travel, hi=box_hi + travel)
-            n_samples_raw[n] = sf.size
-            if cfg.cull_samples and sf.size:
-                pts = np.einsum("si,sij->sj", sb, bx0[model.body_faces_np[sf]])
-                keep = col.near_points_mask(pts, anchors, radius)
-                sf, sb = sf[keep], sb[keep]
-            if cfg.merge_samples:
-                sf, sb, gstart, gfaces = col.merge_samples(model.body_faces_np, sf, sb)
-                control.group_start = wp.array(gstart, dtype=int, device=device)
-                control.group_faces = wp.array(gfaces, dtype=int, device=device)
-                control.active = wp.array(np.arange(sf.size, dtype=np.int32), dtype=int, device=device)
-                control.n_active = wp.array(np.array([sf.size], dtype=np.int32), dtype=int, device=device)
-            control.sample_face = wp.array(sf, dtype=int, device=device)
-            control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
-            control.n_samples = int(sf.size)
-            n_samples_used[n] = control.n_samples
-        dt_max = solver.max_dt(max(v_garment, v_body))
-        steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
-        n_sub[n] = steps
-        dt = frame_dt / steps
-        # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
-        # only host reads inside a frame are the grid-size checks every check_every substeps.
-        chunk = solver.chunk_substeps()
-        ts = time.perf_counter()
-        tsc = time.thread_time()
-        i = 0
-        while i < steps:
-            if i and i % cfg.check_every == 0:
-                # host check of the grid size: the garment may spread, not only translate
-                v_now = spread_speed(s0.v.numpy().reshape(b, n_v, 3), near_body) + g * cfg.check_every * dt
-                solver.fit_grid(s0, expected_growth=v_now * cfg.check_every * dt)
-            k = min(chunk, steps - i, cfg.check_every - i % cfg.check_every)
-            solver.run_substeps(s0, s1, control, dt, k)
-            if k % 2:
-                s0, s1 = s1, s0
-            i += k
-        wp.synchronize_device(device)
-        substep_s[n] = time.perf_counter() - ts  # the substep loop alone (device-synchronised)
-        substep_cpu_s[n] = time.thread_time() - tsc
-        # checks on the device, then one read-back: garment state, check numbers, faults, counts
-        st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
-        x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
+        if frame_start is not None:
+            frame_start.assign(s0)
+        x_start, v_start = x_np, v_np
+        extra_growth = 0.0
+        for attempt in range(MAX_FRAME_RETRIES + 1):
+            if attempt:
+                # the last attempt lost stencil nodes at the grid's edge: again from the start, on
+                # a grid padded for twice the spread that attempt reached (its edge slowed it)
+                lo1, hi1 = solver.garment_bounds(s0)
+                s0.assign(frame_start)
+                solver.restart_from(s0)
+                lo0, hi0 = solver.garment_bounds(s0)
+                extra_growth = 2.0 * max(extra_growth, float(((hi1 - lo1) - (hi0 - lo0)).max()), dx)
+                x_np, v_np = x_start, v_start
+            v_garment = col.max_speed(v_np) + g * frame_dt
+            dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
+            near_body = model.n_body_faces > 0
+            growth_window = min(frame_dt, cfg.check_every * dt_est) if in_frame_checks else frame_dt
+            solver.fit_grid(s0, expected_growth=spread_speed(v_np, near_body) * growth_window + extra_growth)
+            # Body faces that can reach any instance's grid during this frame (device: the grid box
+            # from the origins, the face cull, the body's collider inputs and top speeds).
+            reach = v_garment * frame_dt + 2.0 * dx
+            top = (np.asarray(solver.dims) - 1) * solver.dx
+            travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
+                                                            probe.points if fd.do_depth else None)
+            # samples are laid at the frame's start: keep those the body can carry into the box
+            travel = math.sqrt(travel2) * frame_dt
+            v_body = math.sqrt(v_body2)
+            # A sample splats to nodes within 1.5 dx of it; a garment particle (vertex or element
+            # centroid) reads nodes within 1.5 dx. Over the frame the body moves <= travel, the
+            # garment <= max(its speed, the body's) * frame_dt; +1 dx slack. Farther samples cannot
+            # touch a node that carries garment mass during this frame.
+            radius = 4.0 * dx + travel + max(v_garment, v_body) * frame_dt
+            if samples is not None:
+                # the run's merged sample set (laid once): this frame's active samples, selected and
+                # compacted on the device (frame_device.FrameDevice.select)
+                xs = x_np.reshape(-1, 3)
+                x_lo, x_hi = (xs.min(axis=0), xs.max(axis=0)) if xs.size else (np.zeros(3), np.zeros(3))
+                fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
+                          bool(cfg.cull_samples and xs.size), control)
+                # CUDA: the splat is launched over the whole set (count on the device, read with the
+                # frame's results); CPU: over the active ones (a read here costs nothing)
+                control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
+            else:
+                # per-frame sample laying (merge off, or a body too fine to lay once): host path
+                bx0 = frames[n]
+                glo, ghi = solver.grid_box()
+                box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
+                fids = col.cull_faces(bx0, frames[n + 1], model.body_faces_np, box_lo, box_hi)
+                anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
+                sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, spacing, lo=box_lo - travel, hi=box_hi + travel)
+                n_samples_raw[n] = sf.size
+                if cfg.cull_samples and sf.size:
+                    pts = np.einsum("si,sij->sj", sb, bx0[model.body_faces_np[sf]])
+                    keep = col.near_points_mask(pts, anchors, radius)
+                    sf, sb = sf[keep], sb[keep]
+                if cfg.merge_samples:
+                    sf, sb, gstart, gfaces = col.merge_samples(model.body_faces_np, sf, sb)
+                    control.group_start = wp.array(gstart, dtype=int, device=device)
+                    control.group_faces = wp.array(gfaces, dtype=int, device=device)
+                    control.active = wp.array(np.arange(sf.size, dtype=np.int32), dtype=int, device=device)
+                    control.n_active = wp.array(np.array([sf.size], dtype=np.int32), dtype=int, device=device)
+                control.sample_face = wp.array(sf, dtype=int, device=device)
+                control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
+                control.n_samples = int(sf.size)
+                n_samples_used[n] = control.n_samples
+            dt_max = solver.max_dt(max(v_garment, v_body))
+            steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
+            n_sub[n] = steps
+            dt = frame_dt / steps
+            # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
+            # only host reads inside a frame are the grid-size checks every check_every substeps
+            # (none with check_every 0/None).
+            chunk = solver.chunk_substeps()
+            ts = time.perf_counter()
+            tsc = time.thread_time()
+            i = 0
+            while i < steps:
+                if in_frame_checks and i and i % cfg.check_every == 0:
+                    # host check of the grid size: the garment may spread, not only translate
+                    v_now = spread_speed(s0.v.numpy().reshape(b, n_v, 3), near_body) + g * cfg.check_every * dt
+                    solver.fit_grid(s0, expected_growth=v_now * cfg.check_every * dt)
+                k = min(chunk, steps - i, cfg.check_every - i % cfg.check_every if in_frame_checks else chunk)
+                solver.run_substeps(s0, s1, control, dt, k)
+                if k % 2:
+                    s0, s1 = s1, s0
+                i += k
+            wp.synchronize_device(device)
+            substep_s[n] += time.perf_counter() - ts  # the substep loop alone (device-synchronised)
+            substep_cpu_s[n] += time.thread_time() - tsc
+            # checks on the device, then one read-back: garment state, check numbers, faults, counts
+            st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
+            x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
+            if in_frame_checks or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
+                break
+            frame_retries[n] += 1
         faults = st["faults"]
         if samples is not None:
             n_samples_raw[n] = st["n_box"]
@@ -434,6 +463,7 @@ def simulate_garment(
         "graph_captures": solver.graph_captures,
         "graph_launches": solver.graph_launches,
         "collider_samples_laid_total": int(n_samples_raw.sum()),
+        "frame_retries": frame_retries.tolist(),  # frames run again on a grown grid (check_every 0/None)
     }
     d3 = s0.d3.numpy().reshape(b, model.n_tris, 3)
     return SimResult(pos, vel, ok, reasons, warns, stretch, depth, n_sub, timing, d3)

@@ -42,7 +42,11 @@ class SolverConfig:
     # are bandwidth-cheap, the bounds reduction's atomics are not).
     margin_cells: int | None = None
     recenter_every: int | None = None
-    check_every: int = 50  # substeps between host checks that the grid is still large enough
+    # Substeps between host checks that the grid is still large enough (each one waits for the
+    # device). 0 or None: no check inside a frame; the grid is sized at the frame's start for the
+    # whole frame's growth, and a frame whose garment still reaches the grid's edge (G2P's
+    # outside-grid fault) is run again from its start on a grown grid (simulate_garment).
+    check_every: int | None = 50
     damping: float = 0.0  # grid velocity decay rate [1/s]; 0 = none (the reference has none)
     dense_box: tuple | None = None  # (lo, hi): fixed-cube grid (the reference layout) instead
     element_momentum: bool = True  # element particles carry their quarter mass too (Jiang 2017); see docs
@@ -226,6 +230,13 @@ class MPMSolver:
             grow = np.maximum(need, np.ceil(np.asarray(self.dims) * GROWTH_FACTOR).astype(int))
             self._allocate(tuple(int(g) if d < n else int(d) for g, n, d in zip(grow, need, self.dims)))
         self.recenter(state, measure=False)
+
+    def restart_from(self, state: State):
+        """The caller put other values into `state` (a frame run again): forget the element
+        forces kept for it (fused_stress) and any half-done substep's accumulators."""
+        self._stress_of = None
+        self._accumulators_clean = False
+        self._ensure_clean()
 
     def recenter(self, state: State, measure: bool = True):
         """Move each instance's grid to be centred on its garment (device only, no host sync)."""

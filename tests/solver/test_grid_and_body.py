@@ -109,3 +109,40 @@ def test_dense_cube_mode_matches_moving_box():
     assert cube.timing["grid_dims"] == [33, 33, 33]
     assert cube.timing["grid_bytes"] > 1.5 * box.timing["grid_bytes"]
     assert np.allclose(cube.positions, box.positions, atol=1e-4)
+
+
+def _parting_sheets(monkeypatch, margin, retries=None):
+    """Two small sheets of one garment flying apart at 3 m/s each (falling too), with the
+    frame-start growth estimate forced to zero: a margin of 2 cells cannot hold one frame's
+    spread (24 cm, about 10 cells)."""
+    from solver.mpm import simulate as sim
+
+    monkeypatch.setattr(sim, "spread_speed", lambda v, near_body: 0.0)
+    if retries is not None:
+        monkeypatch.setattr(sim, "MAX_FRAME_RETRIES", retries)
+    a, f = sheet(4, 4, 0.06, 0.06, 0.0)
+    v = np.concatenate([a - [0.05, 0.0, 0.0], a + [0.05, 0.0, 0.0]])
+    faces = np.concatenate([f, f + len(a)])
+    vel = np.zeros_like(v)
+    vel[: len(a), 0], vel[len(a):, 0] = -3.0, 3.0
+    cfg = SolverConfig(margin_cells=margin, check_every=None)
+    r = simulate_garment(v, faces, None, np.zeros((0, 3), int), np.zeros((3, 0, 3)), 25.0, CLOTH, 0.025, 10, config=cfg,
+                         initial_velocities=vel)
+    monkeypatch.undo()
+    return r
+
+
+def test_a_frame_that_outgrows_its_grid_is_run_again_on_a_larger_one(monkeypatch):
+    """check_every=None (no host check inside a frame): a frame whose garment reached the grid's
+    edge is run again from its start on a grown grid, and its result is the one a grid that was
+    large enough from the start gives (same nodes on the dx lattice, so the same sums)."""
+    lost = _parting_sheets(monkeypatch, margin=2, retries=0)
+    assert any("grid border" in w for w in lost.warnings[0])  # the scene does outgrow its grid
+    again = _parting_sheets(monkeypatch, margin=2)
+    assert sum(again.timing["frame_retries"]) >= 1
+    assert all(w == "" for w in again.warnings[0])
+    roomy = _parting_sheets(monkeypatch, margin=12)
+    assert sum(roomy.timing["frame_retries"]) == 0 and all(w == "" for w in roomy.warnings[0])
+    assert again.success.all() and roomy.success.all()
+    np.testing.assert_allclose(again.positions, roomy.positions, atol=1e-6)
+    assert np.abs(lost.positions - roomy.positions).max() > 1e-4  # what the re-run saved
