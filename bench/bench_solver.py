@@ -97,14 +97,14 @@ def cd_against(r, ref, faces):
     return {"cd_x1e3": round(float(np.mean(cds)), 5), "cd_x1e3_last_frame": round(float(cds[-1]), 5)}
 
 
-def sample_spacing(device, ref_parts, spacings=(0.5, 0.75, 1.0), dx=0.02, substeps=300):
+def sample_spacing(device, ref_parts, spacings=(0.5, 1.0, 1.5, 2.0), dx=0.02, substeps=300):
     from solver.mpm import SolverConfig
 
     scene, ref_rec, ref = ref_parts
     rows = []
     for spacing in spacings:
         rec, r = run(scene, dx, substeps, device, config=SolverConfig(collider_sample_spacing=spacing))
-        rec.update(collider_sample_spacing=spacing, **cd_against(r, ref, scene["faces"]))
+        rec.update(collider_sample_spacing=spacing, max_depth_m=round(float(r.max_depth.max()), 6), **cd_against(r, ref, scene["faces"]))
         rows.append(rec)
         print(rec, flush=True)
     return {"reference": ref_rec, "rows": rows, "dx": dx, "substeps_requested": substeps}
@@ -181,7 +181,7 @@ def main():
     if not args.skip_speed_error:
         rec["speed_error"] = speed_error(args.device, n_frames, args.quick, ref_parts)
     if not args.skip_spacing:
-        rec["sample_spacing"] = sample_spacing(args.device, ref_parts, spacings=(0.5, 1.0) if args.quick else (0.5, 0.75, 1.0))
+        rec["sample_spacing"] = sample_spacing(args.device, ref_parts, spacings=(1.0, 1.5) if args.quick else (0.5, 1.0, 1.5, 2.0))
     if not args.skip_scaling:
         rec["scaling"] = scaling(args.device, min(n_frames, 2), 0.02)
     # headline fields (issue 5): the demo garment at the default dx of the demo (0.02)

@@ -64,10 +64,13 @@ class SolverConfig:
     # CUDA 9 (bench_gpu.py's --lanes sweep measures 1/3/9/27).
     stencil_lanes: int | None = None
     # Largest distance between neighbouring body collider samples along a face edge, in dx: a
-    # face longer than this splats several samples (collider.face_samples). 1.0 (was 0.5): on the
-    # demo skirt at dx 2 cm it splats 2.7x fewer samples, runs 1.5x faster on CPU, and its CD
-    # against the finest setting is the same to 4 digits (bench_solver.py's sample_spacing part).
-    collider_sample_spacing: float = 1.0
+    # face longer than this splats several samples (collider.face_samples). 1.5 (was 0.5, then
+    # 1.0): on the demo skirt at dx 2 cm 1.5 splats 2.6x fewer samples than 1.0 (the mannequin's
+    # vertices alone: every edge is shorter than 3 cm), the substep loop runs 1.5x faster on the
+    # CPU, and its CD against the finest setting is the same to 4 digits with no vertex inside the
+    # body (bench_solver.py's sample_spacing part, docs/solver.md). A node's collider values are
+    # weighted means over the samples within its 1.5 dx support, so 1.5 dx apart still reach it.
+    collider_sample_spacing: float = 1.5
     # Threads per particle in the gathers (G2P, element update): 1 = a thread a particle (the
     # measured path); 32 (CUDA only) = one warp a particle, each thread reads one stencil node
     # and warp shuffles add them. 32 is NOT yet measured or run on a GPU (a tile_sum version of
