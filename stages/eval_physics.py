@@ -23,7 +23,7 @@ class EvalPhysicsParams:
 @register
 class EvalPhysics(Stage):
     name = "eval_physics"
-    version = 3
+    version = 4
     Params = EvalPhysicsParams
     outputs = ("eval_physics.json",)
     description = "CD x 1e3 / F-score on the test motion: fitted vs default vs isotropic"

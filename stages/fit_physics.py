@@ -37,7 +37,7 @@ class FitPhysicsParams:
 @register
 class FitPhysics(Stage):
     name = "fit_physics"
-    version = 4
+    version = 5
     Params = FitPhysicsParams
     outputs = ("physics.usda", PHYSICS_JSON, "fit.json")
     description = "fit E (E/rho) and the rest-shape scale alpha to the tracked garment (LM, batched)"

@@ -61,7 +61,7 @@ def median_after_first(frame_s) -> float:
 @register
 class Peer(Stage):
     name = "peer"
-    version = 2
+    version = 3
     Params = PeerParams
     outputs = (OUTPUT,)
     description = "Newton VBD (default material) and our dense-grid mode vs our moving box: time and CD"

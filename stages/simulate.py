@@ -34,7 +34,7 @@ def material_from_fit(fit_dir, **overrides):
 @register
 class Simulate(Stage):
     name = "simulate"
-    version = 5
+    version = 6
     Params = SimulateParams
     fan_out = "motion"
     outputs = (OUTPUT, REPORT)

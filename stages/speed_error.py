@@ -54,7 +54,7 @@ def frame_time(frame_s) -> float:
 @register
 class SpeedError(Stage):
     name = "speed_error"
-    version = 3
+    version = 4
     Params = SpeedErrorParams
     outputs = (OUTPUT,)
     description = "per-frame time vs CD x 1e3 over a (dx, substeps) grid, default marked"

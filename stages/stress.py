@@ -683,7 +683,7 @@ class StressParams:
 @register
 class Stress(Stage):
     name = "stress"
-    version = 3
+    version = 4
     Params = StressParams
     outputs = (OUTPUT,)
     description = "hard-case stability suite: stress.json with every case's frames, failures and the success rate"
