@@ -182,10 +182,11 @@ def dilate_along_axis(src: wp.array(dtype=int), span: wp.vec3i, axis: int, reach
     r = c - i * span[1] * span[2]
     j = r // span[2]
     k = r - j * span[2]
-    at = wp.vec3i(i, j, k)
+    at = wp.where(axis == 0, i, wp.where(axis == 1, j, k))
+    size = wp.where(axis == 0, span[0], wp.where(axis == 1, span[1], span[2]))
     stride = wp.where(axis == 0, span[1] * span[2], wp.where(axis == 1, span[2], 1))
-    lo = wp.max(at[axis] - reach, 0) - at[axis]
-    hi = wp.min(at[axis] + reach, span[axis] - 1) - at[axis]
+    lo = wp.max(at - reach, 0) - at
+    hi = wp.min(at + reach, size - 1) - at
     hit = int(0)
     for d in range(lo, hi + 1):
         hit = hit | src[c + d * stride]
