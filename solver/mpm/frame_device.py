@@ -20,6 +20,8 @@ After the substeps:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import warp as wp
 
@@ -30,8 +32,9 @@ wp.set_module_options({"enable_backward": False})
 
 MAX_OCC_CELLS = 4_000_000  # occupancy grid cap; beyond it the cube edge grows (still conservative)
 # The near-garment test dilates the garment's occupancy by `radius` in cubes of radius / this: it
-# keeps every point within the radius and none beyond radius * (1 + 1/this) (1: up to twice the
-# radius, which kept 1.3x the samples of 3 on the bench dress; the splat's cost follows them).
+# keeps every point within the radius and none beyond about radius * (1 + 1/this) (1: up to twice
+# the radius, which kept 1.3x the samples of 3 on the bench dress; the splat's cost follows
+# them). Boxes too large for MAX_OCC_CELLS get coarser cubes and so a looser bound.
 OCC_CUBES_PER_RADIUS = 3
 
 # layout of the per-frame pre-substep read (float64)
@@ -332,17 +335,21 @@ def pack_frame_stats(
 
 
 def occupancy_cube(extent: np.ndarray, radius: float, per_radius: int = OCC_CUBES_PER_RADIUS):
-    """(cube edge, span (3,)) of the occupancy grid over a box of this extent: the edge is
-    radius / per_radius (+0.1 %: float32 cube indices) or larger where the grid would exceed
-    MAX_OCC_CELLS; span leaves one empty cube layer beyond the dilation on each side."""
+    """(cube edge c, span (3,), reach) of the occupancy grid over a box of this extent: c is
+    radius / per_radius (+0.1 %: float32 cube indices), or larger where the grid would exceed
+    MAX_OCC_CELLS; reach = ceil(radius / c) cubes of dilation cover the radius (per_radius, or
+    fewer for coarsened cubes); span holds the anchors' cubes plus `reach` on each side."""
     ext = np.maximum(np.asarray(extent, dtype=np.float64), 0.0)
-    c = max(float(radius), 1e-9) / per_radius * 1.001
+    r = max(float(radius), 1e-9)
+    c = r / per_radius * 1.001
     span = np.floor(ext / c).astype(np.int64) + 2 * per_radius + 1
     cells = int(np.prod(span))
+    reach = per_radius
     if cells > MAX_OCC_CELLS:  # a huge box: coarser cubes (keeps a superset)
         c *= (cells / MAX_OCC_CELLS) ** (1.0 / 3.0) * 1.01
-        span = np.floor(ext / c).astype(np.int64) + 2 * per_radius + 1
-    return c, span
+        reach = max(1, math.ceil(r / c))
+        span = np.floor(ext / c).astype(np.int64) + 2 * reach + 1
+    return c, span, reach
 
 
 class BodyFrames:
@@ -467,8 +474,7 @@ class FrameDevice:
         particles, dilated by OCC_CUBES_PER_RADIUS cubes: every point within L-inf `radius` of a
         vertex or element centroid lands in a marked cube (self.dil)."""
         dev, m = self.device, self.model
-        reach = OCC_CUBES_PER_RADIUS
-        c, span = occupancy_cube(x_hi - x_lo, radius, reach)
+        c, span, reach = occupancy_cube(x_hi - x_lo, radius)
         cells = int(np.prod(span))
         lo = (x_lo - reach * c).astype(np.float32)
         if self.occ is None or self.occ.shape[0] < cells:

@@ -318,7 +318,9 @@ def simulate_garment(
     # the frame's growth; should the garment still reach the grid's edge (G2P's outside-grid
     # fault: a stencil lost nodes), the frame is run again from its start on a grown grid.
     in_frame_checks = bool(cfg.check_every)
-    frame_start = None if in_frame_checks else clone_state(s0)
+    # a fixed grid (dense_box) cannot grow: there a re-run would repeat the same frame
+    rerun_on_edge = not in_frame_checks and cfg.dense_box is None
+    frame_start = clone_state(s0) if rerun_on_edge else None
     frame_retries = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
@@ -340,8 +342,14 @@ def simulate_garment(
             v_garment = col.max_speed(v_np) + g * frame_dt
             dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
             near_body = model.n_body_faces > 0
-            growth_window = min(frame_dt, cfg.check_every * dt_est) if in_frame_checks else frame_dt
-            solver.fit_grid(s0, expected_growth=spread_speed(v_np, near_body) * growth_window + extra_growth)
+            if in_frame_checks:
+                expected_growth = spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est)
+            else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
+                expected_growth = spread_speed(v_np, near_body) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
+            reallocations = solver.grid_reallocations
+            solver.fit_grid(s0, expected_growth=expected_growth)
+            if attempt and solver.grid_reallocations == reallocations:
+                solver.grow_grid(s0)  # the padding already held that much: the edge came from elsewhere
             # Body faces that can reach any instance's grid during this frame (device: the grid box
             # from the origins, the face cull, the body's collider inputs and top speeds).
             reach = v_garment * frame_dt + 2.0 * dx
@@ -411,12 +419,12 @@ def simulate_garment(
                     s0, s1 = s1, s0
                 i += k
             wp.synchronize_device(device)
-            substep_s[n] += time.perf_counter() - ts  # the substep loop alone (device-synchronised)
+            substep_s[n] += time.perf_counter() - ts  # the substep loop alone, every attempt (device-synchronised)
             substep_cpu_s[n] += time.thread_time() - tsc
             # checks on the device, then one read-back: garment state, check numbers, faults, counts
             st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
             x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
-            if in_frame_checks or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
+            if not rerun_on_edge or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
                 break
             frame_retries[n] += 1
         faults = st["faults"]

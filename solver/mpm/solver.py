@@ -234,6 +234,14 @@ class MPMSolver:
             self._allocate(tuple(int(g) if d < n else int(d) for g, n, d in zip(grow, need, self.dims)))
         self.recenter(state, measure=False)
 
+    def grow_grid(self, state: State):
+        """Every axis GROWTH_FACTOR larger (at least two cells), then re-centred on the garment."""
+        if self.config.dense_box is not None:
+            return
+        d = np.asarray(self.dims)
+        self._allocate(tuple(int(x) for x in np.maximum(np.ceil(d * GROWTH_FACTOR), d + 2)))
+        self.recenter(state)
+
     def restart_from(self, state: State):
         """The caller put other values into `state` (a frame run again): forget the element
         forces kept for it (fused_stress) and any half-done substep's accumulators."""

@@ -111,7 +111,7 @@ def test_dense_cube_mode_matches_moving_box():
     assert np.allclose(cube.positions, box.positions, atol=1e-4)
 
 
-def _parting_sheets(monkeypatch, margin, retries=None):
+def _parting_sheets(monkeypatch, margin, retries=None, dense_box=None):
     """Two small sheets of one garment flying apart at 3 m/s each (falling too), with the
     frame-start growth estimate forced to zero: a margin of 2 cells cannot hold one frame's
     spread (24 cm, about 10 cells)."""
@@ -125,7 +125,7 @@ def _parting_sheets(monkeypatch, margin, retries=None):
     faces = np.concatenate([f, f + len(a)])
     vel = np.zeros_like(v)
     vel[: len(a), 0], vel[len(a):, 0] = -3.0, 3.0
-    cfg = SolverConfig(margin_cells=margin, check_every=None)
+    cfg = SolverConfig(margin_cells=margin, check_every=None, dense_box=dense_box)
     r = simulate_garment(v, faces, None, np.zeros((0, 3), int), np.zeros((3, 0, 3)), 25.0, CLOTH, 0.025, 10, config=cfg,
                          initial_velocities=vel)
     monkeypatch.undo()
@@ -146,3 +146,6 @@ def test_a_frame_that_outgrows_its_grid_is_run_again_on_a_larger_one(monkeypatch
     assert again.success.all() and roomy.success.all()
     np.testing.assert_allclose(again.positions, roomy.positions, atol=1e-6)
     assert np.abs(lost.positions - roomy.positions).max() > 1e-4  # what the re-run saved
+    # a fixed grid cannot grow: no re-run (it would repeat the frame), the warning stays
+    fixed = _parting_sheets(monkeypatch, margin=2, dense_box=((-0.15, -0.3, -0.1), (0.15, 0.1, 0.1)))
+    assert sum(fixed.timing["frame_retries"]) == 0 and any("grid border" in w for w in fixed.warnings[0])

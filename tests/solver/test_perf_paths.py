@@ -218,7 +218,7 @@ def test_device_selection_keeps_every_sample_that_reaches_garment_mass(monkeypat
         assert active.size < 0.5 * rec["size"]  # the far side of the sphere is culled
     assert touched_any > 0  # the body did reach the sheet
     # and tight: cubes of radius / k dilated by k cubes keep nothing beyond radius (1 + 1/k)
-    assert rec["reach"] and max(rec["reach"]) <= 1.0 + 1.0 / fdm.OCC_CUBES_PER_RADIUS + 1e-3, rec["reach"]
+    assert rec["reach"] and max(rec["reach"]) <= (1.0 + 1.0 / fdm.OCC_CUBES_PER_RADIUS) * 1.001 + 1e-4, rec["reach"]
     _, again = _selection_run(monkeypatch)
     assert all(np.array_equal(a, b) for a, b in zip(rec["active"], again["active"]))
 
@@ -326,3 +326,18 @@ def test_launch_shape_settings_are_checked(option):
     model = build_model(v, f, [CLOTH])
     with pytest.raises(ValueError, match=next(iter(option))):
         MPMSolver(model, 0.02, SolverConfig(**option))
+
+
+@pytest.mark.parametrize("cap", [10**9, 2000, 500])
+def test_occupancy_cubes_cover_the_radius_even_when_coarsened(monkeypatch, cap):
+    """The dilation (reach cubes of edge c) covers the selection radius, the span holds the
+    anchors' cubes plus the dilation on each side, and coarsened cubes (a box beyond
+    MAX_OCC_CELLS) dilate by fewer cubes rather than by the same count of larger ones."""
+    from solver.mpm import frame_device as fdm
+
+    monkeypatch.setattr(fdm, "MAX_OCC_CELLS", cap)
+    for extent, radius in [((0.5, 1.5, 0.4), 0.05), ((5.0, 0.1, 2.0), 0.02), ((0.0, 0.0, 0.0), 0.1)]:
+        c, span, reach = fdm.occupancy_cube(np.array(extent), radius)
+        assert reach * c >= radius and 1 <= reach <= fdm.OCC_CUBES_PER_RADIUS
+        assert (reach - 1) * c < radius  # no more cubes than the radius needs
+        assert np.all(span == np.floor(np.array(extent) / c).astype(int) + 2 * reach + 1)
