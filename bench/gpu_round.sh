@@ -1,14 +1,15 @@
 #!/bin/bash
 # One GPU round in one call (bench/GPU_NOTES.md): this tree's bench_gpu.py with the variants
 # given, then a baseline tree timed on the same card, then a kernel-level ncu pass of one eager
-# frame (last: it takes the longest, and a call cut short keeps the two timings). Run from the project root on the GPU machine, with Warp importable:
+# frame (last: it takes the longest, and a call cut short keeps the two timings). Run from the
+# project root on the GPU machine, with Warp importable:
 #
 #   bench/gpu_round.sh OUT_DIR [BASELINE_DIR [BASELINE_REV]] [-- bench_gpu.py options]
 #
 # BASELINE_DIR holds `git archive REV bench solver` of the baseline; AVATARBAKE_GIT_REV names
 # this tree's revision where it was copied without .git. The options go to both runs (the
-# baseline skips the variants and the parts that do not time the simulation). Results: OUT_DIR/results (this tree),
-# OUT_DIR/baseline, OUT_DIR/ncu.txt.
+# baseline skips the variants and the parts that do not time the simulation). Results:
+# OUT_DIR/results (this tree), OUT_DIR/baseline, OUT_DIR/ncu.txt.
 set -u
 out=${1:?usage: bench/gpu_round.sh OUT_DIR [BASELINE_DIR [BASELINE_REV]] [-- bench_gpu.py options]}
 shift

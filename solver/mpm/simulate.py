@@ -322,6 +322,7 @@ def simulate_garment(
     rerun_on_edge = not in_frame_checks and cfg.dense_box is None
     frame_start = clone_state(s0) if rerun_on_edge else None
     frame_retries = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
+    near_body = model.n_body_faces > 0
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
         c0 = time.thread_time()
@@ -341,7 +342,6 @@ def simulate_garment(
                 x_np, v_np = x_start, v_start
             v_garment = col.max_speed(v_np) + g * frame_dt
             dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
-            near_body = model.n_body_faces > 0
             if in_frame_checks:
                 expected_growth = spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est)
             else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
@@ -380,7 +380,9 @@ def simulate_garment(
                 glo, ghi = solver.grid_box()
                 box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
                 fids = col.cull_faces(bx0, frames[n + 1], model.body_faces_np, box_lo, box_hi)
-                anchors = np.concatenate([x_np.reshape(-1, 3), x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)]) if model.n_tris else x_np.reshape(-1, 3)
+                anchors = x_np.reshape(-1, 3)
+                if model.n_tris:
+                    anchors = np.concatenate([anchors, x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)])
                 sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, spacing, lo=box_lo - travel, hi=box_hi + travel)
                 n_samples_raw[n] = sf.size
                 if cfg.cull_samples and sf.size:
