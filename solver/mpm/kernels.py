@@ -71,7 +71,7 @@ def col(m: wp.mat33, j: int) -> wp.vec3:
 # AVATARBAKE_VECTOR_ATOMICS=0 in the environment (read at import) keeps the per-component path
 # on every target: a way to rule the vector instruction out on an unusual toolchain or card.
 _VECTOR_ATOMICS = os.environ.get("AVATARBAKE_VECTOR_ATOMICS", "1") != "0"
-_ATOMIC_ADD_VEC4 = """
+ATOMIC_ADD_VEC4_SOURCE = """
 #if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900) && VECTOR_ATOMICS
     asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};"
                  :: "l"(wp::address(buf, i)), "f"(value[0]), "f"(value[1]), "f"(value[2]), "f"(value[3]));
@@ -81,7 +81,7 @@ _ATOMIC_ADD_VEC4 = """
 """.replace("VECTOR_ATOMICS", "1" if _VECTOR_ATOMICS else "0")
 
 
-@wp.func_native(_ATOMIC_ADD_VEC4)
+@wp.func_native(ATOMIC_ADD_VEC4_SOURCE)
 def atomic_add_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
     """buf[i] += value, atomically per component (one vector reduction on sm_90)."""
     ...

@@ -104,6 +104,13 @@ class SolverConfig:
     # latency, which more multiprocessors hide in parallel. 64 spreads them over all of them;
     # bench_gpu.py times 256 as a variant. CPU: unused.
     particle_block: int = 64
+    # P2G through a shared-memory tile (element_transfer.p2g_particles_tiled): blocks of 64
+    # particles in a fixed Morton order of the rest pose add into a 10^3-node tile around the
+    # block's middle particle and write each touched node once. On the bench dress that is 3.5x
+    # fewer grid atomics (numpy count); the shared-memory adds and the tile's clear and flush
+    # are the price. Same sums on the CPU (no tile there), in Morton order. Off until a GPU
+    # timing says it pays.
+    p2g_tile: bool = False
 
 
 class MPMSolver:
@@ -154,6 +161,10 @@ class MPMSolver:
         self.graph_captures = 0
         self.graph_launches = 0
         self._cuda = cuda
+        self._p2g_order = None
+        if self.config.p2g_tile:
+            order = et.morton_slot_order(model.rest_vertices, model.faces_np, self.dx)
+            self._p2g_order = wp.array(order, dtype=int, device=self.device)
         if self.config.dense_box is not None:
             lo, hi = (np.asarray(a, dtype=np.float64) for a in self.config.dense_box)
             dims = tuple(int(d) for d in np.ceil((hi - lo) / self.dx).astype(int) + 1)
@@ -327,15 +338,16 @@ class MPMSolver:
                 self._launch_element_stress(state, carry)
         self._stress_of = None  # consumed by this P2G; the element update refills it (fused_stress)
         n_vertex_slots = m.n_instances * m.n_verts
-        wp.launch(
-            et.p2g_particles,
-            dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes,
-            inputs=[state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
-                    self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
-                    m.n_verts, max(m.n_tris, 1), n_vertex_slots, self.lanes],
-            outputs=[self.grid_mv, *self._p2g_blocks()],
-            device=dev,
-        )
+        inputs = [state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
+                  self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
+                  m.n_verts, max(m.n_tris, 1), n_vertex_slots]
+        if self._p2g_order is not None:
+            block = et.P2G_TILE_BLOCK
+            wp.launch(et.p2g_particles_tiled, dim=-(-len(self._p2g_order) // block) * block, inputs=[*inputs, self._p2g_order],
+                      outputs=[self.grid_mv, *self._p2g_blocks()], device=dev, block_dim=block)
+        else:
+            wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
+                      outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
 
     def _p2g_blocks(self):
         """(flags, list, count) that this substep's P2G marks."""
