@@ -341,3 +341,60 @@ def test_occupancy_cubes_cover_the_radius_even_when_coarsened(monkeypatch, cap):
         assert reach * c >= radius and 1 <= reach <= fdm.OCC_CUBES_PER_RADIUS
         assert (reach - 1) * c < radius  # no more cubes than the radius needs
         assert np.all(span == np.floor(np.array(extent) / c).astype(int) + 2 * reach + 1)
+
+
+def _p2g_grid(config, monkeypatch=None, order=None):
+    """Grid momentum and mass after one P2G of two instances of a sheet (at different places)."""
+    from solver.mpm import element_transfer as et
+
+    if order is not None:
+        monkeypatch.setattr(et, "morton_slot_order", order)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.0)
+    model = build_model(v, f, [GarmentMaterial(), GarmentMaterial()])
+    solver = MPMSolver(model, 0.02, config)
+    rng = np.random.default_rng(3)
+    state = initial_state(model, np.stack([v, v + [0.03, 0.05, -0.02]]))
+    state.v.assign(rng.normal(0.0, 0.3, (2 * len(v), 3)).astype(np.float32))
+    solver.fit_grid(state)
+    solver.transfer_p2g(state, 1e-4)
+    return solver.grid_mv.numpy(), solver
+
+
+def test_tiled_p2g_adds_the_same_sums(monkeypatch):
+    """p2g_tile reads the slots through a Morton order of the rest pose: in slot order it is the
+    plain P2G bit for bit (on the CPU there is no tile, so this checks the unified vertex/element
+    sums and the padding threads), and in Morton order the same sums up to float rounding."""
+    plain, _ = _p2g_grid(SolverConfig(margin_cells=4))
+    assert np.abs(plain[:, 3]).sum() > 0 and np.abs(plain[:, :3]).max() > 0
+    in_slot_order, _ = _p2g_grid(SolverConfig(margin_cells=4, p2g_tile=True), monkeypatch,
+                                 lambda rest, faces, cell: np.arange(rest.shape[0] * (rest.shape[1] + len(faces)), dtype=np.int32))
+    np.testing.assert_array_equal(plain, in_slot_order)
+    monkeypatch.undo()
+    morton, solver = _p2g_grid(SolverConfig(margin_cells=4, p2g_tile=True))
+    order = solver._p2g_order.numpy()
+    assert sorted(order.tolist()) == list(range(len(order)))  # a permutation of the slots
+    assert not np.array_equal(order, np.arange(len(order)))
+    np.testing.assert_allclose(morton, plain, rtol=1e-5, atol=1e-6 * np.abs(plain).max())
+
+
+def test_morton_slot_order_keeps_neighbours_together():
+    """Runs of 64 slots in Morton order span a few cells, in mesh order a sheet's rows."""
+    from solver.mpm.element_transfer import morton_slot_order
+
+    v, f = sheet(40, 40, 0.8, 0.8, 0.0)
+    order = morton_slot_order(v[None], f, 0.02)
+    points = np.concatenate([v, v[f].mean(axis=1)])
+
+    def mean_run_extent(o):
+        return np.mean([np.ptp(points[o[i:i + 64]], axis=0).max() for i in range(0, len(v), 64)])
+
+    assert mean_run_extent(order) < 0.5 * mean_run_extent(np.arange(len(points)))
+    assert order[: len(points)].max() < len(points) and len(np.unique(order)) == len(points)
+
+
+def test_tiled_p2g_gives_the_same_motion():
+    a = _drop(SolverConfig(), n_frames=4)
+    b = _drop(SolverConfig(p2g_tile=True), n_frames=4)
+    assert a.success.all() and b.success.all()
+    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
+    np.testing.assert_allclose(b.positions, a.positions, atol=1e-4)
