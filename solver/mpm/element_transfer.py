@@ -132,8 +132,8 @@ TILE_REACH = 4  # the tile spans the middle particle's base - TILE_REACH .. + TI
 _TILE_BEGIN = """
 #if defined(__CUDA_ARCH__)
     __shared__ __align__(16) float p2g_tile[4 * TILE_NODES];
-    for (int i = threadIdx.x; i < 4 * TILE_NODES; i += blockDim.x)
-        p2g_tile[i] = 0.0f;
+    for (int i = threadIdx.x; i < TILE_NODES; i += blockDim.x)
+        reinterpret_cast<float4*>(p2g_tile)[i] = make_float4(0.0f, 0.0f, 0.0f, 0.0f);
     __syncthreads();
     return (int)__cvta_generic_to_shared(p2g_tile);
 #else
