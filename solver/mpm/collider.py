@@ -12,7 +12,8 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import atomic_add_vec4, bspline_weights, stencil_base, stencil_node, surface_velocity, xyz, xyzw
+from .kernels import (TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, morton_codes, stencil_base, stencil_node,
+                      stencil_offset, surface_velocity, tile_entry, tile_flush, tile_or_grid_add, tile_pair_begin, xyz, xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -184,6 +185,14 @@ def face_levels(body_frames: np.ndarray, faces: np.ndarray, dx: float, spacing: 
     return np.clip(np.ceil(longest / (spacing * dx)).astype(np.int64), 1, MAX_LEVEL)
 
 
+def reorder_merged(order: np.ndarray, face: np.ndarray, bary: np.ndarray, start: np.ndarray, gfaces: np.ndarray):
+    """merge_samples' output with the merged samples in `order` (a permutation), face lists kept."""
+    counts = np.diff(start)[order]
+    new_start = np.concatenate([[0], np.cumsum(counts)]).astype(start.dtype)
+    take = np.repeat(start[:-1][order] - new_start[:-1], counts) + np.arange(new_start[-1])  # old index of each new entry
+    return face[order], bary[order], new_start, gfaces[take]
+
+
 MAX_CACHED_SAMPLES = 4_000_000  # above this (huge faces at a fine dx) samples are laid per frame
 
 
@@ -197,11 +206,16 @@ class BodySamples:
     the count on the device, so the captured graph stays valid from frame to frame.
     """
 
-    def __init__(self, body_faces: np.ndarray, body_frames: np.ndarray, dx: float, device, spacing: float = 0.5):
+    def __init__(self, body_faces: np.ndarray, body_frames: np.ndarray, dx: float, device, spacing: float = 0.5,
+                 morton: bool = False):
         levels = face_levels(body_frames, body_faces, dx, spacing)
         self.total_laid = int(((levels + 1) * (levels + 2) // 2).sum())
         ids, bary = face_samples(body_frames[0], body_faces, np.arange(body_faces.shape[0], dtype=np.int32), dx, spacing, levels=levels)
         face, bary, start, gfaces = merge_samples(body_faces, ids, bary)
+        if morton and face.size:
+            # the tiled splat's blocks must be compact patches: Morton order of the first frame
+            points = np.einsum("gi,gij->gj", bary.astype(np.float64), body_frames[0][body_faces[face]])
+            face, bary, start, gfaces = reorder_merged(np.argsort(morton_codes(points, dx), kind="stable"), face, bary, start, gfaces)
         self.size = int(face.size)
         self.vid = body_faces[face].astype(np.int64)
         self.bary = bary.astype(np.float64)
@@ -565,6 +579,120 @@ def splat_body(
     else:
         splat_attached_vertex(slot - n_sample_slots, lane, lanes, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces, body_v,
                               origin, dims, dx, n_verts, n_att, att_vw)
+
+
+
+# Tiled collider splat (SolverConfig.splat_tile; kernels.py's shared-memory tiles): a thread a
+# merged sample, SPLAT_TILE_BLOCK samples a block, in the Morton order BodySamples(morton=True)
+# lays them in (the per-frame selection keeps that order). The velocity and normal sums of a
+# block go through a pair of tiles around its middle sample.
+SPLAT_TILE_BLOCK = 64
+
+
+@wp.func
+def splat_sample_tiled(
+    b: int,
+    a: int,
+    tile: int,
+    tile_b: int,
+    lo: wp.vec3i,
+    sample_face: wp.array(dtype=int),
+    sample_bary: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=int),
+    group_faces: wp.array(dtype=int),
+    active: wp.array(dtype=int),
+    body_faces: wp.array(dtype=wp.vec3i),
+    body_x: wp.array(dtype=wp.vec3),
+    body_v: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
+):
+    """splat_merged_sample of active sample a on instance b, one thread, through the tiles."""
+    s = active[a]
+    f = body_faces[sample_face[s]]
+    bc = sample_bary[s]
+    p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
+    local = (p - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
+    summed = int(0)
+    mult = float(0.0)
+    nrm = wp.vec3(0.0)
+    vel = wp.vec3(0.0)
+    for q in range(27):
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
+            if summed == 0:
+                acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
+                mult = acc[3]
+                nrm = xyz(acc)
+                summed = 1
+            if mult > 0.0:
+                entry = tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n)
+                tile_or_grid_add(tile, entry, col_vw, n, xyzw((w * mult) * vel, w * mult))
+                tile_or_grid_add(tile + TILE_BYTES, entry, col_n, n, xyzw(w * nrm, 0.0))
+
+
+@wp.kernel
+def splat_body_tiled(
+    sample_face: wp.array(dtype=int),
+    sample_bary: wp.array(dtype=wp.vec3),
+    group_start: wp.array(dtype=int),
+    group_faces: wp.array(dtype=int),
+    active: wp.array(dtype=int),
+    n_active: wp.array(dtype=int),
+    body_faces: wp.array(dtype=wp.vec3i),
+    body_x: wp.array(dtype=wp.vec3),
+    body_v: wp.array(dtype=wp.vec3),
+    origin: wp.array(dtype=wp.vec3),
+    dims: wp.vec3i,
+    dx: float,
+    n_samples: int,
+    n_sample_slots: int,
+    n_sample_threads: int,
+    x: wp.array(dtype=wp.vec3),
+    vertex_mass: wp.array(dtype=float),
+    att_vertex: wp.array(dtype=int),
+    att_tri: wp.array(dtype=int),
+    att_bary: wp.array(dtype=wp.vec3),
+    n_verts: int,
+    n_att: int,
+    n_att_slots: int,
+    grid_mv: wp.array(dtype=wp.vec4),
+    col_vw: wp.array(dtype=wp.vec4),
+    col_n: wp.array(dtype=wp.vec4),
+    att_vw: wp.array(dtype=wp.vec4),
+):
+    """splat_body (merged samples, then attached vertices) a thread a slot, the samples' sums
+    through shared tiles. Threads below n_sample_threads (B x n_samples padded to whole
+    SPLAT_TILE_BLOCK blocks) are sample slots, the rest attached vertices (straight to the grid);
+    every thread reaches the tiles' barriers."""
+    tid = wp.tid()
+    n_active_now = n_active[0]
+    mid = wp.min((tid // SPLAT_TILE_BLOCK) * SPLAT_TILE_BLOCK + SPLAT_TILE_BLOCK // 2, wp.max(n_sample_slots - 1, 0))
+    tile_b = mid // n_samples
+    mid_sample = active[wp.clamp(mid - tile_b * n_samples, 0, wp.max(n_active_now - 1, 0))]
+    mf = body_faces[sample_face[mid_sample]]
+    mbc = sample_bary[mid_sample]
+    mp = mbc[0] * body_x[mf[0]] + mbc[1] * body_x[mf[1]] + mbc[2] * body_x[mf[2]]
+    lo = stencil_base((mp - origin[tile_b]) / dx) - wp.vec3i(TILE_REACH)
+    tile = tile_pair_begin()
+    if tid < n_sample_threads:
+        b = tid // n_samples
+        a = tid - b * n_samples
+        if tid < n_sample_slots and a < n_active_now:
+            splat_sample_tiled(b, a, tile, tile_b, lo, sample_face, sample_bary, group_start, group_faces, active, body_faces,
+                               body_x, body_v, origin, dims, dx, grid_mv, col_vw, col_n)
+    elif tid - n_sample_threads < n_att_slots:
+        splat_attached_vertex(tid - n_sample_threads, 0, 1, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces, body_v,
+                              origin, dims, dx, n_verts, n_att, att_vw)
+    tile_flush(tile, col_vw, tile_b, lo, dims)
+    tile_flush(tile + TILE_BYTES, col_n, tile_b, lo, dims)
 
 
 @wp.func

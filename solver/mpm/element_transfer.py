@@ -5,8 +5,8 @@ optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.eleme
 import numpy as np
 import warp as wp
 
-from .kernels import (ATOMIC_ADD_VEC4_SOURCE, APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base,
-                      stencil_node, stencil_offset, xyz, xyzw)
+from .kernels import (APIC_SCALE, TILE_REACH, atomic_add_vec4, bspline_weights, mark_stencil_blocks, morton_codes, stencil_base,
+                      stencil_node, stencil_offset, tile_begin, tile_entry, tile_flush, tile_or_grid_add, xyz, xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -124,79 +124,7 @@ def p2g_particles(
 # grid directly. On the bench dress, Morton blocks of 64 with a 10^3 tile need 3.5x fewer grid
 # atomics than one a node a particle (numpy, bench/GPU_NOTES.md). The CPU has no tile: it adds
 # to the grid as p2g_particles does (with the identity order, the same sums in the same order).
-TILE = 10
-TILE_NODES = TILE * TILE * TILE
 P2G_TILE_BLOCK = 64
-TILE_REACH = 4  # the tile spans the middle particle's base - TILE_REACH .. + TILE - 1 - TILE_REACH
-
-_TILE_BEGIN = """
-#if defined(__CUDA_ARCH__)
-    __shared__ __align__(16) float p2g_tile[4 * TILE_NODES];
-    for (int i = threadIdx.x; i < TILE_NODES; i += blockDim.x)
-        reinterpret_cast<float4*>(p2g_tile)[i] = make_float4(0.0f, 0.0f, 0.0f, 0.0f);
-    __syncthreads();
-    return (int)__cvta_generic_to_shared(p2g_tile);
-#else
-    return -1;
-#endif
-""".replace("TILE_NODES", str(TILE_NODES))
-
-_TILE_ADD = """
-#if defined(__CUDA_ARCH__)
-    if (tile >= 0 && entry >= 0) {
-        const unsigned a = (unsigned)tile + 16u * (unsigned)entry;
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a), "f"(value[0]) : "memory");
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 4u), "f"(value[1]) : "memory");
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 8u), "f"(value[2]) : "memory");
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 12u), "f"(value[3]) : "memory");
-        return;
-    }
-#endif
-    if (n >= 0) {
-GRID_ADD
-    }
-""".replace("GRID_ADD", ATOMIC_ADD_VEC4_SOURCE.replace("(buf, i)", "(buf, n)"))
-
-_TILE_FLUSH = """
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-    if (tile < 0)
-        return;
-    for (int i = threadIdx.x; i < TILE_NODES; i += blockDim.x) {
-        float s0, s1, s2, s3;
-        asm volatile("ld.shared.v4.f32 {%0, %1, %2, %3}, [%4];"
-                     : "=f"(s0), "=f"(s1), "=f"(s2), "=f"(s3) : "r"((unsigned)tile + 16u * (unsigned)i) : "memory");
-        if (s0 != 0.0f || s1 != 0.0f || s2 != 0.0f || s3 != 0.0f) {
-            const int gi = lo[0] + i / (TILE * TILE);
-            const int gj = lo[1] + (i / TILE) % TILE;
-            const int gk = lo[2] + i % TILE;
-            const int n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk;
-            const wp::vec4 value(s0, s1, s2, s3);
-GRID_ADD
-        }
-    }
-#endif
-""".replace("TILE_NODES", str(TILE_NODES)).replace("TILE", str(TILE)).replace("GRID_ADD", ATOMIC_ADD_VEC4_SOURCE.replace("(buf, i)", "(buf, n)"))
-
-
-@wp.func_native(_TILE_BEGIN)
-def tile_begin() -> int:
-    """Zero this block's shared P2G tile (every thread of the block must call it, once) and
-    return its shared-memory address; -1 on the CPU (no tile)."""
-    ...
-
-
-@wp.func_native(_TILE_ADD)
-def tile_or_grid_add(tile: int, entry: int, buf: wp.array(dtype=wp.vec4), n: int, value: wp.vec4):
-    """Add `value` to tile entry `entry` (>= 0) of this block's tile, else to grid node n (>= 0)."""
-    ...
-
-
-@wp.func_native(_TILE_FLUSH)
-def tile_flush(tile: int, buf: wp.array(dtype=wp.vec4), b: int, lo: wp.vec3i, dims: wp.vec3i):
-    """After every thread's adds: each touched tile node of instance b's grid (tile corner `lo`)
-    to the grid, one atomic each (every thread of the block must call it)."""
-    ...
 
 
 @wp.func
@@ -211,15 +139,6 @@ def slot_instance(slot: int, n_vertex_slots: int, n_verts: int, n_tris: int) -> 
     if slot < n_vertex_slots:
         return slot // n_verts
     return (slot - n_vertex_slots) // n_tris
-
-
-@wp.func
-def tile_entry(tile: int, b: int, tile_b: int, node: wp.vec3i, lo: wp.vec3i, n: int) -> int:
-    """Index of grid node `node` (flat n, -1 off the grid) in the tile at corner lo, or -1."""
-    r = node - lo
-    inside = (tile >= 0 and n >= 0 and b == tile_b and r[0] >= 0 and r[1] >= 0 and r[2] >= 0
-              and r[0] < TILE and r[1] < TILE and r[2] < TILE)
-    return wp.where(inside, (r[0] * TILE + r[1]) * TILE + r[2], -1)
 
 
 @wp.kernel
@@ -308,10 +227,5 @@ def morton_slot_order(rest_vertices: np.ndarray, faces: np.ndarray, cell: float)
     centroids = rest_vertices[:, faces].mean(axis=2)  # (B, T, 3)
     points = np.concatenate([rest_vertices.reshape(-1, 3), centroids.reshape(-1, 3)])
     instance = np.concatenate([np.repeat(np.arange(b), v), np.repeat(np.arange(b), faces.shape[0])])
-    cells = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    cells = np.clip(cells, 0, (1 << 20) - 1)
-    code = np.zeros(len(points), dtype=np.int64)
-    for bit in range(20):
-        for axis in range(3):
-            code |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
+    code = morton_codes(points, cell)
     return np.lexsort((code, instance)).astype(np.int32)

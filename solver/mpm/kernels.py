@@ -8,6 +8,7 @@ garments of one instance (model.PartMaterials) keep their own materials on the s
 
 import os
 
+import numpy as np
 import warp as wp
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
@@ -669,3 +670,117 @@ def centre_grid(
         centre = 0.5 * (lo[b, c] + hi[b, c])
         o[c] = (wp.floor(centre / dx) - float(dims[c] / 2)) * dx
     origin[b] = o
+
+
+# --------------------------------------------------------------------------- shared-memory tiles
+# A scatter kernel's CUDA block adds into TILE^3-node float4 tiles in shared memory around one of
+# its particles, then writes each touched tile node to the grid with one atomic (the tiled P2G,
+# element_transfer.p2g_particles_tiled, and the tiled collider splat, collider.splat_samples_tiled).
+# Blocks must be compact patches: the particles come in a Morton order (morton_codes). On the
+# CPU there is no tile: every add goes to the grid.
+TILE = 10
+TILE_NODES = TILE * TILE * TILE
+TILE_REACH = 4  # a tile spans its particle's stencil base - TILE_REACH .. + TILE - 1 - TILE_REACH
+
+
+def _tile_begin_source(tiles: int) -> str:
+    """Body of a native function that zeroes `tiles` consecutive tiles of the block's shared
+    memory (a static array of its own) and returns their shared-memory address; -1 on the CPU."""
+    return """
+#if defined(__CUDA_ARCH__)
+    __shared__ __align__(16) float tiles[4 * NODES];
+    for (int i = threadIdx.x; i < NODES; i += blockDim.x)
+        reinterpret_cast<float4*>(tiles)[i] = make_float4(0.0f, 0.0f, 0.0f, 0.0f);
+    __syncthreads();
+    return (int)__cvta_generic_to_shared(tiles);
+#else
+    return -1;
+#endif
+""".replace("NODES", str(tiles * TILE_NODES))
+
+
+TILE_BYTES = 16 * TILE_NODES  # the second tile of tile_pair_begin starts this far from the first
+
+_TILE_ADD = """
+#if defined(__CUDA_ARCH__)
+    if (tile >= 0 && entry >= 0) {
+        const unsigned a = (unsigned)tile + 16u * (unsigned)entry;
+        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a), "f"(value[0]) : "memory");
+        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 4u), "f"(value[1]) : "memory");
+        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 8u), "f"(value[2]) : "memory");
+        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 12u), "f"(value[3]) : "memory");
+        return;
+    }
+#endif
+    if (n >= 0) {
+GRID_ADD
+    }
+""".replace("GRID_ADD", ATOMIC_ADD_VEC4_SOURCE.replace("(buf, i)", "(buf, n)"))
+
+_TILE_FLUSH = """
+#if defined(__CUDA_ARCH__)
+    __syncthreads();
+    if (tile < 0)
+        return;
+    for (int i = threadIdx.x; i < TILE_NODES; i += blockDim.x) {
+        float s0, s1, s2, s3;
+        asm volatile("ld.shared.v4.f32 {%0, %1, %2, %3}, [%4];"
+                     : "=f"(s0), "=f"(s1), "=f"(s2), "=f"(s3) : "r"((unsigned)tile + 16u * (unsigned)i) : "memory");
+        if (s0 != 0.0f || s1 != 0.0f || s2 != 0.0f || s3 != 0.0f) {
+            const int gi = lo[0] + i / (TILE * TILE);
+            const int gj = lo[1] + (i / TILE) % TILE;
+            const int gk = lo[2] + i % TILE;
+            const int n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk;
+            const wp::vec4 value(s0, s1, s2, s3);
+GRID_ADD
+        }
+    }
+#endif
+""".replace("TILE_NODES", str(TILE_NODES)).replace("TILE", str(TILE)).replace("GRID_ADD", ATOMIC_ADD_VEC4_SOURCE.replace("(buf, i)", "(buf, n)"))
+
+
+@wp.func_native(_tile_begin_source(1))
+def tile_begin() -> int:
+    """Zero this block's shared tile (every thread of the block must call it, once) and
+    return its shared-memory address; -1 on the CPU (no tile)."""
+    ...
+
+
+@wp.func_native(_tile_begin_source(2))
+def tile_pair_begin() -> int:
+    """tile_begin for two tiles, the second TILE_BYTES after the first."""
+    ...
+
+
+@wp.func_native(_TILE_ADD)
+def tile_or_grid_add(tile: int, entry: int, buf: wp.array(dtype=wp.vec4), n: int, value: wp.vec4):
+    """Add `value` to tile entry `entry` (>= 0) of this block's tile, else to grid node n (>= 0)."""
+    ...
+
+
+@wp.func_native(_TILE_FLUSH)
+def tile_flush(tile: int, buf: wp.array(dtype=wp.vec4), b: int, lo: wp.vec3i, dims: wp.vec3i):
+    """After every thread's adds: each touched tile node of instance b's grid (tile corner `lo`)
+    to the grid, one atomic each (every thread of the block must call it)."""
+    ...
+
+
+@wp.func
+def tile_entry(tile: int, b: int, tile_b: int, node: wp.vec3i, lo: wp.vec3i, n: int) -> int:
+    """Index of grid node `node` (flat n, -1 off the grid) in the tile at corner lo, or -1."""
+    r = node - lo
+    inside = (tile >= 0 and n >= 0 and b == tile_b and r[0] >= 0 and r[1] >= 0 and r[2] >= 0
+              and r[0] < TILE and r[1] < TILE and r[2] < TILE)
+    return wp.where(inside, (r[0] * TILE + r[1]) * TILE + r[2], -1)
+
+
+def morton_codes(points: np.ndarray, cell: float) -> np.ndarray:
+    """Morton (Z-order) code of each point's cell of edge `cell` (20 bits an axis): sorting by it
+    keeps a run of points in a compact region."""
+    cells = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    cells = np.clip(cells, 0, (1 << 20) - 1)
+    code = np.zeros(len(points), dtype=np.int64)
+    for bit in range(20):
+        for axis in range(3):
+            code |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return code

@@ -111,6 +111,12 @@ class SolverConfig:
     # are the price. Same sums on the CPU (no tile there), in Morton order. Off until a GPU
     # timing says it pays.
     p2g_tile: bool = False
+    # The collider splat through shared-memory tiles (collider.splat_body_tiled): a thread a
+    # merged body sample, the samples in a Morton order of the first frame (BodySamples), 64 a
+    # block adding their velocity and normal sums into two 10^3-node tiles. Merged samples only
+    # (prepared_samples is then unused). Same sums on the CPU, in Morton order. Off until a GPU
+    # timing says it pays.
+    splat_tile: bool = False
 
 
 class MPMSolver:
@@ -429,6 +435,22 @@ class MPMSolver:
         if slots == 0:
             return
         none_i = self._no_index
+        if merged and n_sample_slots and self.config.splat_tile:
+            block = col.SPLAT_TILE_BLOCK
+            sample_threads = -(-n_sample_slots // block) * block
+            att_slots = m.n_instances * m.n_att
+            wp.launch(
+                col.splat_body_tiled,
+                dim=sample_threads + -(-att_slots // block) * block,
+                inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
+                        control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, max(width, 1),
+                        n_sample_slots, sample_threads, state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts,
+                        max(m.n_att, 1), att_slots, self.grid_mv],
+                outputs=[self.col_vw, self.col_n, self.att_vw],
+                device=dev,
+                block_dim=block,
+            )
+            return
         prepared = merged and self.config.prepared_samples
         if prepared:
             if self._sample_values is None or len(self._sample_values[0]) != width:

@@ -398,3 +398,31 @@ def test_tiled_p2g_gives_the_same_motion():
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_allclose(b.positions, a.positions, atol=1e-4)
+
+
+def test_tiled_splat_adds_the_same_sums(monkeypatch):
+    """splat_tile: a thread a merged sample through shared tiles. In the samples' merged order
+    (Morton codes all equal) the motion is the plain splat's bit for bit (the CPU has no tile);
+    in Morton order the same to float rounding, with the same face lists per sample."""
+    from solver.mpm import collider as collider_module
+
+    a = _drop(SolverConfig(), n_frames=4)
+    monkeypatch.setattr(collider_module, "morton_codes", lambda points, cell: np.zeros(len(points), np.int64))
+    b = _drop(SolverConfig(splat_tile=True), n_frames=4)
+    monkeypatch.undo()
+    c = _drop(SolverConfig(splat_tile=True), n_frames=4)
+    assert a.success.all() and b.success.all() and c.success.all()
+    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_allclose(c.positions, a.positions, atol=1e-4)
+
+
+def test_reordered_merged_samples_keep_their_faces():
+    sv, sf = icosphere(2, 0.1)
+    ids, bary = col.face_samples(sv, sf, np.arange(len(sf), dtype=np.int32), 0.02, 0.5)
+    face, bary_m, start, gfaces = col.merge_samples(sf, ids, bary)
+    order = np.random.default_rng(0).permutation(face.size)
+    f2, b2, s2, g2 = col.reorder_merged(order, face, bary_m, start, gfaces)
+    for new, old in enumerate(order):
+        assert f2[new] == face[old] and np.array_equal(b2[new], bary_m[old])
+        assert g2[s2[new]:s2[new + 1]].tolist() == gfaces[start[old]:start[old + 1]].tolist()
