@@ -653,7 +653,6 @@ def splat_body_tiled(
     dims: wp.vec3i,
     dx: float,
     n_samples: int,
-    n_sample_slots: int,
     n_sample_threads: int,
     x: wp.array(dtype=wp.vec3),
     vertex_mass: wp.array(dtype=float),
@@ -669,30 +668,34 @@ def splat_body_tiled(
     att_vw: wp.array(dtype=wp.vec4),
 ):
     """splat_body (merged samples, then attached vertices) a thread a slot, the samples' sums
-    through shared tiles. Threads below n_sample_threads (B x n_samples padded to whole
-    SPLAT_TILE_BLOCK blocks) are sample slots, the rest attached vertices (straight to the grid);
-    every thread reaches the tiles' barriers."""
+    through shared tiles. Threads below n_sample_threads are sample slots b * n_samples + a, with
+    n_samples a multiple of SPLAT_TILE_BLOCK so that no block spans two instances; the rest are
+    attached vertices (straight to the grid). A block with no active sample (the launch covers
+    the whole sample set, the active ones come first) or of attached vertices leaves before the
+    tiles: the whole block, so every thread of the others reaches the tiles' barriers."""
     tid = wp.tid()
+    if tid >= n_sample_threads:
+        if tid - n_sample_threads < n_att_slots:
+            splat_attached_vertex(tid - n_sample_threads, 0, 1, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces,
+                                  body_v, origin, dims, dx, n_verts, n_att, att_vw)
+        return
     n_active_now = n_active[0]
-    mid = wp.min((tid // SPLAT_TILE_BLOCK) * SPLAT_TILE_BLOCK + SPLAT_TILE_BLOCK // 2, wp.max(n_sample_slots - 1, 0))
-    tile_b = mid // n_samples
-    mid_sample = active[wp.clamp(mid - tile_b * n_samples, 0, wp.max(n_active_now - 1, 0))]
+    b = tid // n_samples
+    a = tid - b * n_samples
+    first = a - tid % SPLAT_TILE_BLOCK  # the block's first sample
+    if first >= n_active_now:
+        return
+    mid_sample = active[wp.min(first + SPLAT_TILE_BLOCK // 2, n_active_now - 1)]
     mf = body_faces[sample_face[mid_sample]]
     mbc = sample_bary[mid_sample]
     mp = mbc[0] * body_x[mf[0]] + mbc[1] * body_x[mf[1]] + mbc[2] * body_x[mf[2]]
-    lo = stencil_base((mp - origin[tile_b]) / dx) - wp.vec3i(TILE_REACH)
+    lo = stencil_base((mp - origin[b]) / dx) - wp.vec3i(TILE_REACH)
     tile = tile_pair_begin()
-    if tid < n_sample_threads:
-        b = tid // n_samples
-        a = tid - b * n_samples
-        if tid < n_sample_slots and a < n_active_now:
-            splat_sample_tiled(b, a, tile, tile_b, lo, sample_face, sample_bary, group_start, group_faces, active, body_faces,
-                               body_x, body_v, origin, dims, dx, grid_mv, col_vw, col_n)
-    elif tid - n_sample_threads < n_att_slots:
-        splat_attached_vertex(tid - n_sample_threads, 0, 1, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces, body_v,
-                              origin, dims, dx, n_verts, n_att, att_vw)
-    tile_flush(tile, col_vw, tile_b, lo, dims)
-    tile_flush(tile + TILE_BYTES, col_n, tile_b, lo, dims)
+    if a < n_active_now:
+        splat_sample_tiled(b, a, tile, b, lo, sample_face, sample_bary, group_start, group_faces, active, body_faces, body_x,
+                           body_v, origin, dims, dx, grid_mv, col_vw, col_n)
+    tile_flush(tile, col_vw, b, lo, dims)
+    tile_flush(tile + TILE_BYTES, col_n, b, lo, dims)
 
 
 @wp.func

@@ -675,9 +675,11 @@ def centre_grid(
 # --------------------------------------------------------------------------- shared-memory tiles
 # A scatter kernel's CUDA block adds into TILE^3-node float4 tiles in shared memory around one of
 # its particles, then writes each touched tile node to the grid with one atomic (the tiled P2G,
-# element_transfer.p2g_particles_tiled, and the tiled collider splat, collider.splat_samples_tiled).
-# Blocks must be compact patches: the particles come in a Morton order (morton_codes). On the
-# CPU there is no tile: every add goes to the grid.
+# element_transfer.p2g_particles_tiled, and the tiled collider splat, collider.splat_body_tiled).
+# Blocks must be compact patches: the particles come in a Morton order (morton_codes). Every
+# thread of a block must reach tile_begin and each tile_flush (their barriers): a kernel using
+# them has no early return except one that a whole block takes. On the CPU there is no tile:
+# every add goes to the grid.
 TILE = 10
 TILE_NODES = TILE * TILE * TILE
 TILE_REACH = 4  # a tile spans its particle's stencil base - TILE_REACH .. + TILE - 1 - TILE_REACH
@@ -689,6 +691,7 @@ def _tile_begin_source(tiles: int) -> str:
     return """
 #if defined(__CUDA_ARCH__)
     __shared__ __align__(16) float tiles[4 * NODES];
+    __syncthreads();  // a block that runs the kernel body again must not clear a tile still being flushed
     for (int i = threadIdx.x; i < NODES; i += blockDim.x)
         reinterpret_cast<float4*>(tiles)[i] = make_float4(0.0f, 0.0f, 0.0f, 0.0f);
     __syncthreads();

@@ -437,14 +437,14 @@ class MPMSolver:
         none_i = self._no_index
         if merged and n_sample_slots and self.config.splat_tile:
             block = col.SPLAT_TILE_BLOCK
-            sample_threads = -(-n_sample_slots // block) * block
+            stride = -(-width // block) * block  # each instance's samples in whole blocks
             att_slots = m.n_instances * m.n_att
             wp.launch(
                 col.splat_body_tiled,
-                dim=sample_threads + -(-att_slots // block) * block,
+                dim=m.n_instances * stride + -(-att_slots // block) * block,
                 inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
-                        control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, max(width, 1),
-                        n_sample_slots, sample_threads, state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts,
+                        control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, stride,
+                        m.n_instances * stride, state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts,
                         max(m.n_att, 1), att_slots, self.grid_mv],
                 outputs=[self.col_vw, self.col_n, self.att_vw],
                 device=dev,
