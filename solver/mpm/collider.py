@@ -12,7 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import (TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, morton_codes, stencil_base, stencil_node,
+from .kernels import (TILE_BLOCK, TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, morton_codes, stencil_base, stencil_node,
                       stencil_offset, surface_velocity, tile_entry, tile_flush, tile_or_grid_add, tile_pair_begin, xyz, xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
@@ -586,7 +586,7 @@ def splat_body(
 # merged sample, SPLAT_TILE_BLOCK samples a block, in the Morton order BodySamples(morton=True)
 # lays them in (the per-frame selection keeps that order). The velocity and normal sums of a
 # block go through a pair of tiles around its middle sample.
-SPLAT_TILE_BLOCK = 64
+SPLAT_TILE_BLOCK = TILE_BLOCK
 
 
 @wp.func
@@ -610,6 +610,7 @@ def splat_sample_tiled(
     grid_mv: wp.array(dtype=wp.vec4),
     col_vw: wp.array(dtype=wp.vec4),
     col_n: wp.array(dtype=wp.vec4),
+    scratch: wp.array(dtype=wp.vec4),
 ):
     """splat_merged_sample of active sample a on instance b, one thread, through the tiles."""
     s = active[a]
@@ -634,8 +635,8 @@ def splat_sample_tiled(
                 summed = 1
             if mult > 0.0:
                 entry = tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n)
-                tile_or_grid_add(tile, entry, col_vw, n, xyzw((w * mult) * vel, w * mult))
-                tile_or_grid_add(tile + TILE_BYTES, entry, col_n, n, xyzw(w * nrm, 0.0))
+                tile_or_grid_add(tile, entry, col_vw, n, xyzw((w * mult) * vel, w * mult), scratch)
+                tile_or_grid_add(tile + TILE_BYTES, entry, col_n, n, xyzw(w * nrm, 0.0), scratch)
 
 
 @wp.kernel
@@ -662,6 +663,7 @@ def splat_body_tiled(
     n_verts: int,
     n_att: int,
     n_att_slots: int,
+    scratch: wp.array(dtype=wp.vec4),
     grid_mv: wp.array(dtype=wp.vec4),
     col_vw: wp.array(dtype=wp.vec4),
     col_n: wp.array(dtype=wp.vec4),
@@ -690,12 +692,12 @@ def splat_body_tiled(
     mbc = sample_bary[mid_sample]
     mp = mbc[0] * body_x[mf[0]] + mbc[1] * body_x[mf[1]] + mbc[2] * body_x[mf[2]]
     lo = stencil_base((mp - origin[b]) / dx) - wp.vec3i(TILE_REACH)
-    tile = tile_pair_begin()
+    tile = tile_pair_begin(tid, scratch)
     if a < n_active_now:
         splat_sample_tiled(b, a, tile, b, lo, sample_face, sample_bary, group_start, group_faces, active, body_faces, body_x,
-                           body_v, origin, dims, dx, grid_mv, col_vw, col_n)
-    tile_flush(tile, col_vw, b, lo, dims)
-    tile_flush(tile + TILE_BYTES, col_n, b, lo, dims)
+                           body_v, origin, dims, dx, grid_mv, col_vw, col_n, scratch)
+    tile_flush(tid, tile, col_vw, b, lo, dims, scratch)
+    tile_flush(tid, tile + TILE_BYTES, col_n, b, lo, dims, scratch)
 
 
 @wp.func

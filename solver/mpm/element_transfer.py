@@ -5,7 +5,7 @@ optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.eleme
 import numpy as np
 import warp as wp
 
-from .kernels import (APIC_SCALE, TILE_REACH, atomic_add_vec4, bspline_weights, mark_stencil_blocks, morton_codes, stencil_base,
+from .kernels import (APIC_SCALE, TILE_BLOCK, TILE_REACH, atomic_add_vec4, bspline_weights, mark_stencil_blocks, morton_codes, stencil_base,
                       stencil_node, stencil_offset, tile_begin, tile_entry, tile_flush, tile_or_grid_add, xyz, xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
@@ -124,7 +124,7 @@ def p2g_particles(
 # grid directly. On the bench dress, Morton blocks of 64 with a 10^3 tile need 3.5x fewer grid
 # atomics than one a node a particle (numpy, bench/GPU_NOTES.md). The CPU has no tile: it adds
 # to the grid as p2g_particles does (with the identity order, the same sums in the same order).
-P2G_TILE_BLOCK = 64
+P2G_TILE_BLOCK = TILE_BLOCK
 
 
 @wp.func
@@ -164,6 +164,7 @@ def p2g_particles_tiled(
     n_tris: int,
     n_vertex_slots: int,
     order: wp.array(dtype=int),
+    scratch: wp.array(dtype=wp.vec4),
     grid_mv: wp.array(dtype=wp.vec4),
     block_flags: wp.array(dtype=int),
     block_list: wp.array(dtype=int),
@@ -181,7 +182,7 @@ def p2g_particles_tiled(
     mid = order[wp.min((tid // P2G_TILE_BLOCK) * P2G_TILE_BLOCK + P2G_TILE_BLOCK // 2, n_slots - 1)]
     tile_b = slot_instance(mid, n_vertex_slots, n_verts, n_tris)
     lo = stencil_base((slot_position(mid, n_vertex_slots, x, elem_x) - origin[tile_b]) / dx) - wp.vec3i(TILE_REACH)
-    tile = tile_begin()
+    tile = tile_begin(tid, scratch)
     # the particle's P2G inputs; a vertex has no normal stress, an element no impulse
     b = slot_instance(slot, n_vertex_slots, n_verts, n_tris)
     m = float(0.0)
@@ -215,8 +216,8 @@ def p2g_particles_tiled(
         vertex_value = w * (m * (vp + cp * dpos) + impulse)
         element_value = (w * m) * (vp + cp * dpos) + (w * wp.dot(normal, dpos)) * s
         value = xyzw(wp.where(is_vertex, vertex_value, element_value), w * m)
-        tile_or_grid_add(tile, tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n), grid_mv, n, value)
-    tile_flush(tile, grid_mv, tile_b, lo, dims)
+        tile_or_grid_add(tile, tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n), grid_mv, n, value, scratch)
+    tile_flush(tid, tile, grid_mv, tile_b, lo, dims, scratch)
 
 
 def morton_slot_order(rest_vertices: np.ndarray, faces: np.ndarray, cell: float) -> np.ndarray:

@@ -168,6 +168,9 @@ class MPMSolver:
         self.graph_launches = 0
         self._cuda = cuda
         self._p2g_order = None
+        # the tiles' CPU emulation works in this array (kernels.TILE_EMULATION); unused otherwise
+        emulated = k.TILE_EMULATION and not cuda and (self.config.p2g_tile or self.config.splat_tile)
+        self._tile_scratch = wp.zeros(2 * k.TILE_NODES if emulated else 0, dtype=wp.vec4, device=self.device)
         if self.config.p2g_tile:
             order = et.morton_slot_order(model.rest_vertices, model.faces_np, self.dx)
             self._p2g_order = wp.array(order, dtype=int, device=self.device)
@@ -349,7 +352,8 @@ class MPMSolver:
                   m.n_verts, max(m.n_tris, 1), n_vertex_slots]
         if self._p2g_order is not None:
             block = et.P2G_TILE_BLOCK
-            wp.launch(et.p2g_particles_tiled, dim=-(-len(self._p2g_order) // block) * block, inputs=[*inputs, self._p2g_order],
+            wp.launch(et.p2g_particles_tiled, dim=-(-len(self._p2g_order) // block) * block,
+                      inputs=[*inputs, self._p2g_order, self._tile_scratch],
                       outputs=[self.grid_mv, *self._p2g_blocks()], device=dev, block_dim=block)
         else:
             wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
@@ -445,7 +449,7 @@ class MPMSolver:
                 inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
                         control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, stride,
                         m.n_instances * stride, state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts,
-                        max(m.n_att, 1), att_slots, self.grid_mv],
+                        max(m.n_att, 1), att_slots, self._tile_scratch, self.grid_mv],
                 outputs=[self.col_vw, self.col_n, self.att_vw],
                 device=dev,
                 block_dim=block,
