@@ -12,8 +12,9 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import (TILE_BLOCK, TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, morton_codes, stencil_base, stencil_node,
-                      stencil_offset, surface_velocity, tile_entry, tile_flush, tile_or_grid_add, tile_pair_begin, xyz, xyzw)
+from .kernels import (TILE_BLOCK, TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, morton_codes, node_index,
+                      stencil_base, stencil_node, stencil_offset, surface_velocity, tile_entry, tile_flush, tile_or_grid_add,
+                      tile_pair_begin, xyz, xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -590,6 +591,20 @@ SPLAT_TILE_BLOCK = TILE_BLOCK
 
 
 @wp.func
+def massed_stencil_nodes(grid_mv: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, dims: wp.vec3i) -> int:
+    """Bit q set where stencil node q (stencil_offset order) of `base` is on the grid and holds
+    garment mass. Constant 3-loops: Warp unrolls them, so the 27 reads issue together."""
+    bits = int(0)
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                n = node_index(b, base, i, j, k, dims)
+                held = grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0
+                bits = bits | wp.where(held, 1 << (i * 9 + j * 3 + k), 0)
+    return bits
+
+
+@wp.func
 def splat_sample_tiled(
     b: int,
     a: int,
@@ -621,22 +636,22 @@ def splat_sample_tiled(
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    summed = int(0)
-    mult = float(0.0)
-    nrm = wp.vec3(0.0)
-    vel = wp.vec3(0.0)
+    # which stencil nodes hold garment mass: 27 reads in one unrolled block, so they are in flight
+    # together (a thread a sample waits on each read's latency otherwise)
+    massed = massed_stencil_nodes(grid_mv, b, base, dims)
+    if massed == 0:
+        return
+    acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
+    mult = acc[3]
+    nrm = xyz(acc)
+    if mult <= 0.0:
+        return
     for q in range(27):
-        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
-            if summed == 0:
-                acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
-                mult = acc[3]
-                nrm = xyz(acc)
-                summed = 1
-            if mult > 0.0:
-                entry = tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n)
-                tile_or_grid_add(tile, entry, col_vw, n, xyzw((w * mult) * vel, w * mult), scratch)
-                tile_or_grid_add(tile + TILE_BYTES, entry, col_n, n, xyzw(w * nrm, 0.0), scratch)
+        if (massed >> q) & 1 != 0:
+            n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+            entry = tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n)
+            tile_or_grid_add(tile, entry, col_vw, n, xyzw((w * mult) * vel, w * mult), scratch)
+            tile_or_grid_add(tile + TILE_BYTES, entry, col_n, n, xyzw(w * nrm, 0.0), scratch)
 
 
 @wp.kernel
