@@ -117,6 +117,11 @@ def floor_estimate(scene, r, dx, substeps, bandwidth):
     }
 
 
+def parse_overrides(spec: str) -> dict:
+    """'key=value,key=value' -> SolverConfig keyword arguments (numbers)."""
+    return {key.strip(): float(val) if "." in val else int(val) for key, val in (item.split("=") for item in spec.split(","))}
+
+
 def kernel_profile(scene, dx, substeps, device, config):
     """Per-kernel device time of the second simulated frame (eager launches, no graph)."""
     import warp as wp
@@ -207,6 +212,8 @@ def main():
                     "stencil_lanes=3;fused_stress=1,prepared_samples=1,check_every=0,block_list=1;"
                     "fused_stress=1,check_every=0,block_list=1,p2g_tile=1,splat_tile=1",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
+    ap.add_argument("--profile-variants", default="p2g_tile=1,splat_tile=1",
+                    help="';'-separated SolverConfig overrides whose per-kernel profile is taken too")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
 
@@ -256,8 +263,7 @@ def main():
 
         sweep = []
         for spec in variants:
-            kwargs = {key.strip(): float(val) if "." in val else int(val)
-                      for key, val in (item.split("=") for item in spec.split(","))}
+            kwargs = parse_overrides(spec)
             cfg = SolverConfig(**kwargs)
             try:
                 simulate(dress, dx, substeps, dev, 1, config=cfg)
@@ -312,6 +318,17 @@ def main():
         prof = kernel_profile(dress, dx, substeps, dev, SolverConfig(cuda_graphs=False))
         rec["kernel_profile"] = prof
         print("profile", json.dumps(prof["top"][:12]), flush=True)
+        rec["kernel_profile_variants"] = []
+        for spec in filter(str.strip, args.profile_variants.split(";")):
+            kwargs = parse_overrides(spec)
+            try:
+                prof_v = kernel_profile(dress, dx, substeps, dev, SolverConfig(cuda_graphs=False, **kwargs))
+            except Exception as err:  # keep the run's other figures
+                rec["kernel_profile_variants"].append({"config": kwargs, "error": repr(err)})
+                print("profile", json.dumps(kwargs), "failed:", repr(err), flush=True)
+                continue
+            rec["kernel_profile_variants"].append({"config": kwargs, **prof_v})
+            print("profile", json.dumps(kwargs), json.dumps(prof_v["top"][:12]), flush=True)
 
     # 3c. the physics fit of this garment (issue 6 item 7, issue 10 item 2): fitting stage's
     # solver.fit.fit_garment_physics on --fit-frames frames whose "tracked" meshes come from
