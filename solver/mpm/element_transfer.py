@@ -121,7 +121,7 @@ def p2g_particles(
 # of P2G_TILE_BLOCK particles, taken in a fixed space-filling (Morton) order of the rest pose,
 # adds into a TILE^3-node float4 tile in shared memory around the block's middle particle, then
 # writes each touched tile node to the grid with one atomic. Nodes outside the tile go to the
-# grid directly. On the bench dress, Morton blocks of 64 with a 10^3 tile need 3.5x fewer grid
+# grid directly. On the bench dress, Morton blocks of 64 with a 10^3 tile need 3.4x fewer grid
 # atomics than one a node a particle (numpy, bench/GPU_NOTES.md). The CPU has no tile: it adds
 # to the grid as p2g_particles does (with the identity order, the same sums in the same order).
 P2G_TILE_BLOCK = TILE_BLOCK

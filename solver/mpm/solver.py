@@ -106,7 +106,7 @@ class SolverConfig:
     particle_block: int = 64
     # P2G through a shared-memory tile (element_transfer.p2g_particles_tiled): blocks of 64
     # particles in a fixed Morton order of the rest pose add into a 10^3-node tile around the
-    # block's middle particle and write each touched node once. On the bench dress that is 3.5x
+    # block's middle particle and write each touched node once. On the bench dress that is 3.4x
     # fewer grid atomics (numpy count); the shared-memory adds and the tile's clear and flush
     # are the price. Same sums on the CPU (no tile there), in Morton order. Off until a GPU
     # timing says it pays.
