@@ -186,6 +186,38 @@ def push_out_of_body(vertices, body_vertices, body_faces, offset: float, keep_id
     return result, int(changed.sum())
 
 
+def lay_frame_samples(model, solver, control: Control, body_x0: np.ndarray, body_x1: np.ndarray, x_np: np.ndarray,
+                      reach: float, travel: float, radius: float, cfg: SolverConfig) -> int:
+    """Host path of a frame's collider samples (merge off, or a body too fine to lay once): the
+    faces that can reach the grid box (+ reach) between body_x0 and body_x1, their samples near
+    the box (+ travel), those within `radius` of a garment particle (cull_samples), merged
+    (merge_samples), into control. Returns the count laid before the cull."""
+    device, dx = solver.device, solver.dx
+    glo, ghi = solver.grid_box()
+    box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
+    fids = col.cull_faces(body_x0, body_x1, model.body_faces_np, box_lo, box_hi)
+    anchors = x_np.reshape(-1, 3)
+    if model.n_tris:
+        anchors = np.concatenate([anchors, x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)])
+    sf, sb = col.face_samples(body_x0, model.body_faces_np, fids, dx, cfg.collider_sample_spacing, lo=box_lo - travel,
+                              hi=box_hi + travel)
+    laid = int(sf.size)
+    if cfg.cull_samples and sf.size:
+        pts = np.einsum("si,sij->sj", sb, body_x0[model.body_faces_np[sf]])
+        keep = col.near_points_mask(pts, anchors, radius)
+        sf, sb = sf[keep], sb[keep]
+    if cfg.merge_samples:
+        sf, sb, gstart, gfaces = col.merge_samples(model.body_faces_np, sf, sb)
+        control.group_start = wp.array(gstart, dtype=int, device=device)
+        control.group_faces = wp.array(gfaces, dtype=int, device=device)
+        control.active = wp.array(np.arange(sf.size, dtype=np.int32), dtype=int, device=device)
+        control.n_active = wp.array(np.array([sf.size], dtype=np.int32), dtype=int, device=device)
+    control.sample_face = wp.array(sf, dtype=int, device=device)
+    control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
+    control.n_samples = int(sf.size)
+    return laid
+
+
 def simulate_garment(
     rest_vertices,
     faces,
@@ -375,29 +407,8 @@ def simulate_garment(
                 # frame's results); CPU: over the active ones (a read here costs nothing)
                 control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
             else:
-                # per-frame sample laying (merge off, or a body too fine to lay once): host path
-                bx0 = frames[n]
-                glo, ghi = solver.grid_box()
-                box_lo, box_hi = glo.min(axis=0) - reach, ghi.max(axis=0) + reach
-                fids = col.cull_faces(bx0, frames[n + 1], model.body_faces_np, box_lo, box_hi)
-                anchors = x_np.reshape(-1, 3)
-                if model.n_tris:
-                    anchors = np.concatenate([anchors, x_np[:, model.faces_np].mean(axis=2).reshape(-1, 3)])
-                sf, sb = col.face_samples(bx0, model.body_faces_np, fids, dx, spacing, lo=box_lo - travel, hi=box_hi + travel)
-                n_samples_raw[n] = sf.size
-                if cfg.cull_samples and sf.size:
-                    pts = np.einsum("si,sij->sj", sb, bx0[model.body_faces_np[sf]])
-                    keep = col.near_points_mask(pts, anchors, radius)
-                    sf, sb = sf[keep], sb[keep]
-                if cfg.merge_samples:
-                    sf, sb, gstart, gfaces = col.merge_samples(model.body_faces_np, sf, sb)
-                    control.group_start = wp.array(gstart, dtype=int, device=device)
-                    control.group_faces = wp.array(gfaces, dtype=int, device=device)
-                    control.active = wp.array(np.arange(sf.size, dtype=np.int32), dtype=int, device=device)
-                    control.n_active = wp.array(np.array([sf.size], dtype=np.int32), dtype=int, device=device)
-                control.sample_face = wp.array(sf, dtype=int, device=device)
-                control.sample_bary = wp.array(sb, dtype=wp.vec3, device=device)
-                control.n_samples = int(sf.size)
+                n_samples_raw[n] = lay_frame_samples(model, solver, control, frames[n], frames[n + 1], x_np, reach, travel,
+                                                     radius, cfg)
                 n_samples_used[n] = control.n_samples
             dt_max = solver.max_dt(max(v_garment, v_body))
             steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
