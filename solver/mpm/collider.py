@@ -12,9 +12,9 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import (TILE_BLOCK, TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, morton_codes, node_index,
-                      stencil_base, stencil_node, stencil_offset, surface_velocity, tile_entry, tile_flush, tile_or_grid_add,
-                      tile_pair_begin, xyz, xyzw)
+from .kernels import (TILE_BLOCK, TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, face_interpolate, morton_codes,
+                      node_index, stencil_base, stencil_node, stencil_offset, surface_velocity, tile_entry, tile_flush,
+                      tile_or_grid_add, tile_pair_begin, xyz, xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -391,10 +391,8 @@ def splat_merged_sample(
     if a >= n_active[0]:
         return
     s = active[a]
-    f = body_faces[sample_face[s]]
     bc = sample_bary[s]
-    p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
-    local = (p - origin[b]) / dx
+    local = (face_interpolate(body_faces, body_x, sample_face[s], bc) - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
@@ -440,9 +438,8 @@ def prepare_samples(
     if a >= n_active[0]:
         return
     s = active[a]
-    f = body_faces[sample_face[s]]
     bc = sample_bary[s]
-    sample_p[a] = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
+    sample_p[a] = face_interpolate(body_faces, body_x, sample_face[s], bc)
     acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
     sample_n[a] = xyz(acc)
     sample_vk[a] = xyzw(vel, acc[3])
@@ -582,12 +579,10 @@ def splat_body(
                               origin, dims, dx, n_verts, n_att, att_vw)
 
 
-
 # Tiled collider splat (SolverConfig.splat_tile; kernels.py's shared-memory tiles): a thread a
-# merged sample, SPLAT_TILE_BLOCK samples a block, in the Morton order BodySamples(morton=True)
-# lays them in (the per-frame selection keeps that order). The velocity and normal sums of a
-# block go through a pair of tiles around its middle sample.
-SPLAT_TILE_BLOCK = TILE_BLOCK
+# merged sample, TILE_BLOCK samples a block, in the Morton order BodySamples(morton=True) lays
+# them in (the per-frame selection keeps that order). The velocity and normal sums of a block
+# go through a pair of tiles around its middle sample.
 
 
 @wp.func
@@ -629,10 +624,8 @@ def splat_sample_tiled(
 ):
     """splat_merged_sample of active sample a on instance b, one thread, through the tiles."""
     s = active[a]
-    f = body_faces[sample_face[s]]
     bc = sample_bary[s]
-    p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
-    local = (p - origin[b]) / dx
+    local = (face_interpolate(body_faces, body_x, sample_face[s], bc) - origin[b]) / dx
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
@@ -686,7 +679,7 @@ def splat_body_tiled(
 ):
     """splat_body (merged samples, then attached vertices) a thread a slot, the samples' sums
     through shared tiles. Threads below n_sample_threads are sample slots b * n_samples + a, with
-    n_samples a multiple of SPLAT_TILE_BLOCK so that no block spans two instances; the rest are
+    n_samples a multiple of TILE_BLOCK so that no block spans two instances; the rest are
     attached vertices (straight to the grid). A block with no active sample (the launch covers
     the whole sample set, the active ones come first) or of attached vertices leaves before the
     tiles: the whole block, so every thread of the others reaches the tiles' barriers."""
@@ -699,14 +692,12 @@ def splat_body_tiled(
     n_active_now = n_active[0]
     b = tid // n_samples
     a = tid - b * n_samples
-    first = a - tid % SPLAT_TILE_BLOCK  # the block's first sample
+    first = a - tid % TILE_BLOCK  # the block's first sample
     if first >= n_active_now:
         return
-    mid_sample = active[wp.min(first + SPLAT_TILE_BLOCK // 2, n_active_now - 1)]
-    mf = body_faces[sample_face[mid_sample]]
-    mbc = sample_bary[mid_sample]
-    mp = mbc[0] * body_x[mf[0]] + mbc[1] * body_x[mf[1]] + mbc[2] * body_x[mf[2]]
-    lo = stencil_base((mp - origin[b]) / dx) - wp.vec3i(TILE_REACH)
+    mid = active[wp.min(first + TILE_BLOCK // 2, n_active_now - 1)]
+    mid_point = face_interpolate(body_faces, body_x, sample_face[mid], sample_bary[mid])
+    lo = stencil_base((mid_point - origin[b]) / dx) - wp.vec3i(TILE_REACH)
     tile = tile_pair_begin(tid, scratch)
     if a < n_active_now:
         splat_sample_tiled(b, a, tile, b, lo, sample_face, sample_bary, group_start, group_faces, active, body_faces, body_x,

@@ -5,11 +5,24 @@ optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.eleme
 import numpy as np
 import warp as wp
 
-from .kernels import (APIC_SCALE, TILE_BLOCK, TILE_REACH, atomic_add_vec4, bspline_weights, mark_stencil_blocks, morton_codes, stencil_base,
-                      stencil_node, stencil_offset, tile_begin, tile_entry, tile_flush, tile_or_grid_add, xyz, xyzw)
+from .kernels import (APIC_SCALE, TILE_BLOCK, TILE_REACH, atomic_add_vec4, bspline_weights, mark_stencil_blocks, morton_codes,
+                      stencil_base, stencil_node, stencil_offset, tile_begin, tile_entry, tile_flush, tile_or_grid_add, xyz,
+                      xyzw)
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def vertex_node_momentum(w: float, m: float, vp: wp.vec3, cp: wp.mat33, dpos: wp.vec3, impulse: wp.vec3) -> wp.vec3:
+    """A vertex's APIC momentum and in-plane impulse at a stencil node (weight w, offset dpos)."""
+    return w * (m * (vp + cp * dpos) + impulse)
+
+
+@wp.func
+def element_node_momentum(w: float, m: float, ve: wp.vec3, c: wp.mat33, dpos: wp.vec3, normal: wp.vec3, s: wp.vec3) -> wp.vec3:
+    """An element particle's APIC momentum and normal-column stress impulse at a stencil node."""
+    return (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s
 
 
 @wp.func
@@ -32,7 +45,7 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw(w * (m * (vp + cp * dpos) + impulse), w * m))
+            atomic_add_vec4(grid_mv, n, xyzw(vertex_node_momentum(w, m, vp, cp, dpos, impulse), w * m))
 
 
 @wp.func
@@ -68,7 +81,7 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw((w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s, w * m))
+            atomic_add_vec4(grid_mv, n, xyzw(element_node_momentum(w, m, ve, c, dpos, normal, s), w * m))
 
 
 @wp.kernel
@@ -118,13 +131,12 @@ def p2g_particles(
 
 # --------------------------------------------------------------------------- tiled P2G
 # SolverConfig.p2g_tile (Wang et al. 2020's shared-memory blocks, without the sort): a CUDA block
-# of P2G_TILE_BLOCK particles, taken in a fixed space-filling (Morton) order of the rest pose,
+# of TILE_BLOCK particles, taken in a fixed space-filling (Morton) order of the rest pose,
 # adds into a TILE^3-node float4 tile in shared memory around the block's middle particle, then
 # writes each touched tile node to the grid with one atomic. Nodes outside the tile go to the
 # grid directly. On the bench dress, Morton blocks of 64 with a 10^3 tile need 3.4x fewer grid
 # atomics than one a node a particle (numpy, bench/GPU_NOTES.md). The CPU has no tile: it adds
 # to the grid as p2g_particles does (with the identity order, the same sums in the same order).
-P2G_TILE_BLOCK = TILE_BLOCK
 
 
 @wp.func
@@ -171,7 +183,7 @@ def p2g_particles_tiled(
     block_count: wp.array(dtype=int),
 ):
     """p2g_particles' sums, a thread a slot, slot order[tid] (tid past the end: no particle).
-    Launched over the slots padded to whole P2G_TILE_BLOCK blocks, with that block size: every
+    Launched over the slots padded to whole TILE_BLOCK blocks, with that block size: every
     thread of a block reaches the tile's barriers."""
     tid = wp.tid()
     n_slots = order.shape[0]
@@ -179,7 +191,7 @@ def p2g_particles_tiled(
     slot = order[wp.min(tid, n_slots - 1)]
     is_vertex = slot < n_vertex_slots
     # the tile sits around the block's middle particle
-    mid = order[wp.min((tid // P2G_TILE_BLOCK) * P2G_TILE_BLOCK + P2G_TILE_BLOCK // 2, n_slots - 1)]
+    mid = order[wp.min((tid // TILE_BLOCK) * TILE_BLOCK + TILE_BLOCK // 2, n_slots - 1)]
     tile_b = slot_instance(mid, n_vertex_slots, n_verts, n_tris)
     lo = stencil_base((slot_position(mid, n_vertex_slots, x, elem_x) - origin[tile_b]) / dx) - wp.vec3i(TILE_REACH)
     tile = tile_begin(tid, scratch)
@@ -213,8 +225,9 @@ def p2g_particles_tiled(
     for q in range(27):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         n = wp.where(active, n, -1)
-        vertex_value = w * (m * (vp + cp * dpos) + impulse)
-        element_value = (w * m) * (vp + cp * dpos) + (w * wp.dot(normal, dpos)) * s
+        # both, then a select: straight-line code in a warp that holds vertices and elements
+        vertex_value = vertex_node_momentum(w, m, vp, cp, dpos, impulse)
+        element_value = element_node_momentum(w, m, vp, cp, dpos, normal, s)
         value = xyzw(wp.where(is_vertex, vertex_value, element_value), w * m)
         tile_or_grid_add(tile, tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n), grid_mv, n, value, scratch)
     tile_flush(tid, tile, grid_mv, tile_b, lo, dims, scratch)

@@ -26,6 +26,7 @@ import numpy as np
 import warp as wp
 
 from .collider import inside_depth
+from .kernels import face_interpolate
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -215,9 +216,7 @@ def select_samples(
     """keep[s] = sample s (at the frame's start) lies in box +- pad and (use_near) in a dilated
     occupied cube; counts[1] += box hits."""
     s = wp.tid()
-    f = body_faces[sample_face[s]]
-    bc = sample_bary[s]
-    p = bc[0] * body_x[f[0]] + bc[1] * body_x[f[1]] + bc[2] * body_x[f[2]]
+    p = face_interpolate(body_faces, body_x, sample_face[s], sample_bary[s])
     lo = box[0]
     hi = box[1]
     k = int(1)

@@ -431,10 +431,16 @@ def attached_position(body_faces: wp.array(dtype=wp.vec3i), body_x: wp.array(dty
 
 
 @wp.func
+def face_interpolate(body_faces: wp.array(dtype=wp.vec3i), per_vertex: wp.array(dtype=wp.vec3), tri: int, bc: wp.vec3) -> wp.vec3:
+    """A per-vertex body quantity (position, velocity) at barycentric coordinates bc of face tri."""
+    f = body_faces[tri]
+    return bc[0] * per_vertex[f[0]] + bc[1] * per_vertex[f[1]] + bc[2] * per_vertex[f[2]]
+
+
+@wp.func
 def surface_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtype=wp.vec3), tri: int, bc: wp.vec3) -> wp.vec3:
     """Velocity of the point at barycentric coordinates bc of body face tri."""
-    f = body_faces[tri]
-    return bc[0] * body_v[f[0]] + bc[1] * body_v[f[1]] + bc[2] * body_v[f[2]]
+    return face_interpolate(body_faces, body_v, tri, bc)
 
 
 @wp.func

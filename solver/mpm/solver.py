@@ -351,7 +351,7 @@ class MPMSolver:
                   self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
                   m.n_verts, max(m.n_tris, 1), n_vertex_slots]
         if self._p2g_order is not None:
-            block = et.P2G_TILE_BLOCK
+            block = k.TILE_BLOCK
             wp.launch(et.p2g_particles_tiled, dim=-(-len(self._p2g_order) // block) * block,
                       inputs=[*inputs, self._p2g_order, self._tile_scratch],
                       outputs=[self.grid_mv, *self._p2g_blocks()], device=dev, block_dim=block)
@@ -440,7 +440,7 @@ class MPMSolver:
             return
         none_i = self._no_index
         if merged and n_sample_slots and self.config.splat_tile:
-            block = col.SPLAT_TILE_BLOCK
+            block = k.TILE_BLOCK
             stride = -(-width // block) * block  # each instance's samples in whole blocks
             att_slots = m.n_instances * m.n_att
             wp.launch(

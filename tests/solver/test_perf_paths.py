@@ -392,9 +392,23 @@ def test_morton_slot_order_keeps_neighbours_together():
     assert order[: len(points)].max() < len(points) and len(np.unique(order)) == len(points)
 
 
-def test_tiled_p2g_gives_the_same_motion():
+def _record_launches(monkeypatch):
+    """Names of the kernels wp.launch runs from here on (so a test knows its path ran)."""
+    names, launch = [], wp.launch
+
+    def recording(kernel, *args, **kwargs):
+        names.append(kernel.key)
+        return launch(kernel, *args, **kwargs)
+
+    monkeypatch.setattr(wp, "launch", recording)
+    return names
+
+
+def test_tiled_p2g_gives_the_same_motion(monkeypatch):
     a = _drop(SolverConfig(), n_frames=4)
+    launched = _record_launches(monkeypatch)
     b = _drop(SolverConfig(p2g_tile=True), n_frames=4)
+    assert "p2g_particles_tiled" in launched and "p2g_particles" not in launched
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_allclose(b.positions, a.positions, atol=1e-4)
@@ -410,7 +424,9 @@ def test_tiled_splat_adds_the_same_sums(monkeypatch):
     monkeypatch.setattr(collider_module, "morton_codes", lambda points, cell: np.zeros(len(points), np.int64))
     b = _drop(SolverConfig(splat_tile=True), n_frames=4)
     monkeypatch.undo()
+    launched = _record_launches(monkeypatch)
     c = _drop(SolverConfig(splat_tile=True), n_frames=4)
+    assert "splat_body_tiled" in launched and "splat_body" not in launched
     assert a.success.all() and b.success.all() and c.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_array_equal(a.positions, b.positions)
