@@ -11,6 +11,8 @@ import warp as wp
 
 from . import collider as col
 from .frame_device import FrameDevice
+from .kernels import morton_codes
+from .material import PartMaterials, as_material_list
 from .model import Control, build_model, clone_state, initial_state
 from .solver import FAULT_CFL, FAULT_NONFINITE, FAULT_OUTSIDE_GRID, MPMSolver, SolverConfig
 
@@ -218,6 +220,45 @@ def lay_frame_samples(model, solver, control: Control, body_x0: np.ndarray, body
     return laid
 
 
+def morton_renumbering(rest_vertices: np.ndarray, faces: np.ndarray, cell: float):
+    """(vertex_order, face_order, new_of_old, renumbered faces): the garment's vertices sorted by
+    the Morton code of their rest-pose cell, its triangles by their centroid's. New vertex i is
+    old vertex vertex_order[i], new triangle t is old face_order[t]; new_of_old maps old vertex
+    ids to new ones."""
+    rest = np.asarray(rest_vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    vertex_order = np.argsort(morton_codes(rest, cell), kind="stable")
+    new_of_old = np.empty_like(vertex_order)
+    new_of_old[vertex_order] = np.arange(len(vertex_order))
+    face_order = np.argsort(morton_codes(rest[faces].mean(axis=1), cell), kind="stable")
+    return vertex_order, face_order, new_of_old, new_of_old[faces[face_order]].astype(np.int32)
+
+
+def _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_vertices, initial_velocities, cfg, rest_args):
+    """simulate_garment on the Morton-renumbered garment (SolverConfig.morton_particles), the
+    result put back in the caller's vertex and triangle order."""
+    rest = np.asarray(rest_vertices, dtype=np.float64)
+    vertex_order, face_order, new_of_old, new_faces = morton_renumbering(rest, faces, rest_args["dx"])
+    if attachment is not None:
+        att_v = np.asarray(attachment[0], dtype=np.int64).reshape(-1)
+        if att_v.size and (att_v.min() < 0 or att_v.max() >= len(rest)):
+            raise ValueError("attachment refers to a garment vertex that does not exist")
+        attachment = (new_of_old[att_v], *attachment[1:])
+    mats = [PartMaterials(m.materials, m.tri_part[face_order]) if isinstance(m, PartMaterials) and m.tri_part.size == len(face_order)
+            else m for m in as_material_list(materials)]
+
+    def per_vertex(a):
+        return None if a is None else np.asarray(a)[..., vertex_order, :]
+
+    r = simulate_garment(rest[vertex_order], new_faces, attachment, materials=mats, initial_vertices=per_vertex(initial_vertices),
+                         initial_velocities=per_vertex(initial_velocities), config=dataclasses.replace(cfg, morton_particles=False),
+                         **rest_args)
+    face_new_of_old = np.empty_like(face_order)
+    face_new_of_old[face_order] = np.arange(len(face_order))
+    return dataclasses.replace(r, positions=r.positions[:, :, new_of_old], velocities=r.velocities[:, :, new_of_old],
+                               final_d3=None if r.final_d3 is None else r.final_d3[:, face_new_of_old])
+
+
 def simulate_garment(
     rest_vertices,
     faces,
@@ -250,6 +291,15 @@ def simulate_garment(
     them (scene colliders appended by scene.append_colliders: a floor, a chair) only collide.
     None = all faces.
     """
+    cfg = config or SolverConfig()
+    f_ids = np.asarray(faces)
+    if cfg.morton_particles and f_ids.size and 0 <= f_ids.min() and f_ids.max() < len(rest_vertices):  # else build_model's error
+        return _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_vertices, initial_velocities,
+                                    cfg, dict(body_faces=body_faces, body_frames=body_frames, fps=fps, dx=dx,
+                                                  substeps=substeps, device=device, progress=progress,
+                                                  check_depth=check_depth,
+                                                  resolve_initial_penetration=resolve_initial_penetration,
+                                                  closed_body_faces=closed_body_faces))
     t_start = time.perf_counter()
     frames = np.asarray(body_frames, dtype=np.float64)
     if frames.ndim != 3 or frames.shape[2] != 3 or frames.shape[0] < 1:
@@ -260,7 +310,6 @@ def simulate_garment(
         raise ValueError("fps must be > 0 and substeps >= 1")
     rest = np.asarray(rest_vertices, dtype=np.float64)
     model = build_model(rest, faces, materials, attachment, body_faces, device=device)
-    cfg = config or SolverConfig()
     solver = MPMSolver(model, dx, cfg)
     x0 = rest if initial_vertices is None else initial_vertices
     s0 = initial_state(model, x0, initial_velocities)

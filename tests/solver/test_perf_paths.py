@@ -442,3 +442,38 @@ def test_reordered_merged_samples_keep_their_faces():
     for new, old in enumerate(order):
         assert f2[new] == face[old] and np.array_equal(b2[new], bary_m[old])
         assert g2[s2[new]:s2[new + 1]].tolist() == gfaces[start[old]:start[old + 1]].tolist()
+
+
+def test_morton_renumbered_particles_give_the_same_motion():
+    """morton_particles: the solver runs on the garment renumbered in a Morton order of the rest
+    pose and hands the result back in the caller's order. Two strips of different materials
+    (PartMaterials) hang from an attachment in one mesh: a lost mapping of the attachment, of the
+    triangles' parts or of the result would move them visibly (the materials differ 1.5x in
+    density, 2x in stiffness); the same run in mesh order agrees to float rounding."""
+    from solver.mpm.multi_garment import Garment, combine_garments
+    from solver.mpm.simulate import morton_renumbering
+    from solver_scenes import barycentric, vertical_strip
+
+    soft = CLOTH.replace(youngs_modulus=1.2e4, density=300.0)
+    ny, nx = 9, 4
+    strips, body_v = [], []
+    for i, x_off in enumerate((-0.05, 0.06)):
+        v, f = vertical_strip(nx, ny, 0.09, 0.32, 1.0)
+        v[:, 0] += x_off
+        body_v.append([[x_off - 0.3, 0.99, 0.0], [x_off + 0.3, 0.99, 0.0], [x_off, 1.5, 0.0]])
+        top = np.arange(nx)
+        att = (top, np.full(nx, i), np.stack([barycentric(v[j], *np.array(body_v[i])) for j in top]))
+        strips.append(Garment(v, f, CLOTH if i == 0 else soft, att))
+    rest, faces, att, _, _, mats, _, _ = combine_garments(strips)
+    order, face_order, _, _ = morton_renumbering(rest, faces, 0.04)
+    assert (order != np.arange(len(order))).any() and (face_order != np.arange(len(face_order))).any()
+    body_v, body_f = np.concatenate(body_v), np.array([[0, 1, 2], [3, 4, 5]])
+    run = lambda cfg: simulate_garment(rest, faces, att, body_f, static_frames(body_v, 6), 25.0, [mats], 0.04, 20,
+                                       config=cfg, check_depth=False)
+    a = run(SolverConfig(damping=10.0, margin_cells=4))
+    b = run(SolverConfig(damping=10.0, margin_cells=4, morton_particles=True))
+    assert a.success.all() and b.success.all()
+    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.005  # the strips sag
+    np.testing.assert_array_equal(b.positions[:, :, att[0]], a.positions[:, :, att[0]])  # pinned where they were
+    np.testing.assert_allclose(b.positions, a.positions, atol=2e-6)
+    np.testing.assert_allclose(b.final_d3, a.final_d3, atol=1e-4)
