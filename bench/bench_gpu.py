@@ -207,7 +207,7 @@ def main():
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
     ap.add_argument("--skip", default="", help="comma list of parts to skip: variants,dense,profile,fit,raster,agreement")
     ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
-    ap.add_argument("--variants", default="p2g_tile=1;splat_tile=1;p2g_tile=1,splat_tile=1;particle_block=256;"
+    ap.add_argument("--variants", default="p2g_tile=1;splat_tile=1;p2g_tile=1,splat_tile=1;morton_particles=1;particle_block=256;"
                     "collider_sample_spacing=1.0;gather_block=32;fused_stress=1;prepared_samples=1;block_list=1;check_every=0;"
                     "stencil_lanes=3;fused_stress=1,prepared_samples=1,check_every=0,block_list=1;"
                     "fused_stress=1,check_every=0,block_list=1,p2g_tile=1,splat_tile=1",

@@ -27,7 +27,7 @@ def test_cuda_matches_cpu():
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
 @pytest.mark.parametrize("option", [dict(gather_block=32), dict(fused_stress=True), dict(prepared_samples=True),
                                     dict(block_list=True), dict(node_blocks=False), dict(particle_block=256),
-                                    dict(p2g_tile=True), dict(splat_tile=True)])
+                                    dict(p2g_tile=True), dict(splat_tile=True), dict(morton_particles=True)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths (a warp a particle in the gathers, stress in the element
     update, prepared collider samples, listed node blocks, the full node pass, Warp's default
