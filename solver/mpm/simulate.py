@@ -247,8 +247,8 @@ def _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_ve
     mats = [PartMaterials(m.materials, m.tri_part[face_order]) if isinstance(m, PartMaterials) and m.tri_part.size == len(face_order)
             else m for m in as_material_list(materials)]
 
-    def per_vertex(a):
-        return None if a is None else np.asarray(a)[..., vertex_order, :]
+    def per_vertex(a):  # (V, 3) or (B, V, 3); a broadcast (3,) velocity is the same for every vertex
+        return a if a is None or np.ndim(a) < 2 else np.asarray(a)[..., vertex_order, :]
 
     r = simulate_garment(rest[vertex_order], new_faces, attachment, materials=mats, initial_vertices=per_vertex(initial_vertices),
                          initial_velocities=per_vertex(initial_velocities), config=dataclasses.replace(cfg, morton_particles=False),

@@ -477,3 +477,18 @@ def test_morton_renumbered_particles_give_the_same_motion():
     np.testing.assert_array_equal(b.positions[:, :, att[0]], a.positions[:, :, att[0]])  # pinned where they were
     np.testing.assert_allclose(b.positions, a.positions, atol=2e-6)
     np.testing.assert_allclose(b.final_d3, a.final_d3, atol=1e-4)
+
+
+@pytest.mark.parametrize("per_vertex", [False, True])
+def test_morton_renumbered_particles_take_initial_velocities_in_the_callers_order(per_vertex):
+    """Initial velocities, broadcast (3,) or per vertex (V, 3) and different per vertex, reach the
+    same vertices after the renumbering."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(7, 7, 0.2, 0.2, 0.15)
+    vel = np.array([0.3, 0.0, 0.0]) if not per_vertex else np.stack([0.5 * v[:, 2], np.zeros(len(v)), -0.5 * v[:, 0]], 1)
+    run = lambda m: simulate_garment(v, f, None, sf, static_frames(sv, 3), 25.0, CLOTH, 0.025, 10, initial_velocities=vel,
+                                     config=SolverConfig(morton_particles=m))
+    a, b = run(False), run(True)
+    assert a.success.all() and b.success.all()
+    np.testing.assert_allclose(b.velocities[:, 0], a.velocities[:, 0], atol=0)
+    np.testing.assert_allclose(b.positions, a.positions, atol=1e-6)
