@@ -9,7 +9,11 @@ distinct node in runs of 32/64/128 particles (what a per-block shared accumulato
 and the atomics a fixed TILE^3 tile around a block's middle particle saves, in mesh order and in
 a Morton order of the rest pose, also after shifting the garment (the order is fixed, the cloth
 moves). Then the same writes-per-node count for the merged body collider samples near the
-garment (within 2.5 dx of a particle; only nodes in the garment's stencils are written)."""
+garment (within 2.5 dx of a particle; only nodes in the garment's stencils are written). Last,
+for SolverConfig.morton_particles: the distinct 32-byte sectors of the grid velocity (12 bytes
+a node) that a warp of 32 gathers reads, vertices and elements (and of the element update's
+three vertex reads), in mesh order and after
+simulate.morton_renumbering, on a box of the garment plus 8 cells a side."""
 
 import sys
 from pathlib import Path
@@ -77,6 +81,29 @@ def main():
             print(f"  {tile}^3 tile, {run}-particle blocks: atomics / {tile_cut(b, run, tile, reach):.2f} "
                   f"(shifted / {tile_cut(bs, run, tile, reach):.2f})")
     body_samples(dress, points, dx)
+    gather_sectors(v, f, dx)
+
+
+def gather_sectors(v, f, dx):
+    from solver.mpm.simulate import morton_renumbering
+
+    lo = v.min(axis=0) - 8 * dx
+    dims = np.ceil((v.max(axis=0) + 8 * dx - lo) / dx).astype(np.int64) + 1
+
+    def sectors_per_warp(p):
+        nodes = bases(p - lo, dx)[:, None, :] + OFFSETS[None]
+        sector = ((nodes[..., 0] * dims[1] + nodes[..., 1]) * dims[2] + nodes[..., 2]) * 12 // 32
+        return np.mean([len(np.unique(sector[i:i + 32])) for i in range(0, len(p), 32)])
+
+    def vertex_sectors_per_warp(faces):  # the element update reads its 3 vertices (12 bytes each)
+        sector = faces * 12 // 32
+        return np.mean([len(np.unique(sector[i:i + 32])) for i in range(0, len(faces), 32)])
+
+    order, face_order, _, faces = morton_renumbering(v, f, dx)
+    for name, (pv, fs) in (("mesh order", (v, f)), ("Morton renumbering", (v[order], faces))):
+        print(f"gathers, {name}: 32-byte sectors a warp reads (of {27 * 32} node reads): vertices "
+              f"{sectors_per_warp(pv):.0f}, elements {sectors_per_warp(pv[fs].mean(axis=1)):.0f}; "
+              f"element vertex reads {vertex_sectors_per_warp(fs):.1f} sectors (of 96)")
 
 
 def body_samples(dress, points, dx):

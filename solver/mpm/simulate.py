@@ -220,6 +220,12 @@ def lay_frame_samples(model, solver, control: Control, body_x0: np.ndarray, body
     return laid
 
 
+def _inverse(order: np.ndarray) -> np.ndarray:
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    return inv
+
+
 def morton_renumbering(rest_vertices: np.ndarray, faces: np.ndarray, cell: float):
     """(vertex_order, face_order, new_of_old, renumbered faces): the garment's vertices sorted by
     the Morton code of their rest-pose cell, its triangles by their centroid's. New vertex i is
@@ -228,10 +234,17 @@ def morton_renumbering(rest_vertices: np.ndarray, faces: np.ndarray, cell: float
     rest = np.asarray(rest_vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     vertex_order = np.argsort(morton_codes(rest, cell), kind="stable")
-    new_of_old = np.empty_like(vertex_order)
-    new_of_old[vertex_order] = np.arange(len(vertex_order))
+    new_of_old = _inverse(vertex_order)
     face_order = np.argsort(morton_codes(rest[faces].mean(axis=1), cell), kind="stable")
     return vertex_order, face_order, new_of_old, new_of_old[faces[face_order]].astype(np.int32)
+
+
+def _renumberable(rest_vertices, faces, attachment) -> bool:
+    """Vertex ids in range, so that the renumbering can map them; otherwise the plain path runs
+    and build_model names the problem."""
+    n_v = len(rest_vertices)
+    ids = [np.asarray(faces).reshape(-1)] + ([] if attachment is None else [np.asarray(attachment[0]).reshape(-1)])
+    return ids[0].size > 0 and all(a.size == 0 or (0 <= a.min() and a.max() < n_v) for a in ids)
 
 
 def _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_vertices, initial_velocities, cfg, rest_args):
@@ -240,10 +253,7 @@ def _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_ve
     rest = np.asarray(rest_vertices, dtype=np.float64)
     vertex_order, face_order, new_of_old, new_faces = morton_renumbering(rest, faces, rest_args["dx"])
     if attachment is not None:
-        att_v = np.asarray(attachment[0], dtype=np.int64).reshape(-1)
-        if att_v.size and (att_v.min() < 0 or att_v.max() >= len(rest)):
-            raise ValueError("attachment refers to a garment vertex that does not exist")
-        attachment = (new_of_old[att_v], *attachment[1:])
+        attachment = (new_of_old[np.asarray(attachment[0], dtype=np.int64).reshape(-1)], *attachment[1:])
     mats = [PartMaterials(m.materials, m.tri_part[face_order]) if isinstance(m, PartMaterials) and m.tri_part.size == len(face_order)
             else m for m in as_material_list(materials)]
 
@@ -253,10 +263,8 @@ def _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_ve
     r = simulate_garment(rest[vertex_order], new_faces, attachment, materials=mats, initial_vertices=per_vertex(initial_vertices),
                          initial_velocities=per_vertex(initial_velocities), config=dataclasses.replace(cfg, morton_particles=False),
                          **rest_args)
-    face_new_of_old = np.empty_like(face_order)
-    face_new_of_old[face_order] = np.arange(len(face_order))
     return dataclasses.replace(r, positions=r.positions[:, :, new_of_old], velocities=r.velocities[:, :, new_of_old],
-                               final_d3=None if r.final_d3 is None else r.final_d3[:, face_new_of_old])
+                               final_d3=None if r.final_d3 is None else r.final_d3[:, _inverse(face_order)])
 
 
 def simulate_garment(
@@ -292,14 +300,12 @@ def simulate_garment(
     None = all faces.
     """
     cfg = config or SolverConfig()
-    f_ids = np.asarray(faces)
-    if cfg.morton_particles and f_ids.size and 0 <= f_ids.min() and f_ids.max() < len(rest_vertices):  # else build_model's error
-        return _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_vertices, initial_velocities,
-                                    cfg, dict(body_faces=body_faces, body_frames=body_frames, fps=fps, dx=dx,
-                                                  substeps=substeps, device=device, progress=progress,
-                                                  check_depth=check_depth,
-                                                  resolve_initial_penetration=resolve_initial_penetration,
-                                                  closed_body_faces=closed_body_faces))
+    if cfg.morton_particles and _renumberable(rest_vertices, faces, attachment):
+        return _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_vertices, initial_velocities, cfg,
+                                    dict(body_faces=body_faces, body_frames=body_frames, fps=fps, dx=dx, substeps=substeps,
+                                         device=device, progress=progress, check_depth=check_depth,
+                                         resolve_initial_penetration=resolve_initial_penetration,
+                                         closed_body_faces=closed_body_faces))
     t_start = time.perf_counter()
     frames = np.asarray(body_frames, dtype=np.float64)
     if frames.ndim != 3 or frames.shape[2] != 3 or frames.shape[0] < 1:

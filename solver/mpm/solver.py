@@ -119,10 +119,10 @@ class SolverConfig:
     splat_tile: bool = False
     # simulate_garment renumbers the garment's vertices and triangles in a Morton order of the
     # rest pose (results come back in the caller's order): neighbouring threads of every
-    # particle kernel then read and write neighbouring grid nodes (the numpy count on the bench
-    # dress: a warp's 32 vertices touch 2.1x fewer distinct nodes than in mesh order), so the
-    # gathers hit cache lines a neighbour already fetched. Changes only the float order of the
-    # P2G sums on the CPU. Off until a GPU timing says it pays.
+    # particle kernel then read and write neighbouring grid nodes (bench/count_tile_reuse.py on
+    # the bench dress: a warp's gathers touch 149 instead of 179 32-byte sectors for vertices,
+    # 106 instead of 179 for elements), so they hit sectors a neighbour already fetched. Changes
+    # only the float order of the P2G sums on the CPU. Off until a GPU timing says it pays.
     morton_particles: bool = False
 
 
