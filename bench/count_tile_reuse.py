@@ -12,8 +12,8 @@ moves). Then the same writes-per-node count for the merged body collider samples
 garment (within 2.5 dx of a particle; only nodes in the garment's stencils are written). Last,
 for SolverConfig.morton_particles: the distinct 32-byte sectors of the grid velocity (12 bytes
 a node) that a warp of 32 gathers reads, vertices and elements (and of the element update's
-three vertex reads), in mesh order and after
-simulate.morton_renumbering, on a box of the garment plus 8 cells a side."""
+three vertex reads), in mesh order and after simulate.morton_renumbering, on a box of the
+garment plus 8 cells a side."""
 
 import sys
 from pathlib import Path

@@ -486,8 +486,11 @@ def test_morton_renumbered_particles_take_initial_velocities_in_the_callers_orde
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(7, 7, 0.2, 0.2, 0.15)
     vel = np.array([0.3, 0.0, 0.0]) if not per_vertex else np.stack([0.5 * v[:, 2], np.zeros(len(v)), -0.5 * v[:, 0]], 1)
-    run = lambda m: simulate_garment(v, f, None, sf, static_frames(sv, 3), 25.0, CLOTH, 0.025, 10, initial_velocities=vel,
-                                     config=SolverConfig(morton_particles=m))
+
+    def run(morton):
+        return simulate_garment(v, f, None, sf, static_frames(sv, 3), 25.0, CLOTH, 0.025, 10, initial_velocities=vel,
+                                config=SolverConfig(morton_particles=morton))
+
     a, b = run(False), run(True)
     assert a.success.all() and b.success.all()
     np.testing.assert_allclose(b.velocities[:, 0], a.velocities[:, 0], atol=0)
