@@ -28,6 +28,12 @@ dx = 0.05
 substeps = 20
 max_frames = 3
 
+# appearance is not what this test checks: a few iterations, not the stage's defaults
+[fit_appearance]
+iterations = 20
+body_faces = 500
+ao_rays = 8
+
 [[motion]]
 name = "test"
 source = "capture:test"

@@ -27,6 +27,12 @@ substeps = 20
 [eval_physics]
 samples = 2000
 
+# appearance is not what this test checks: a few iterations, not the stage's defaults
+[fit_appearance]
+iterations = 20
+body_faces = 500
+ao_rays = 8
+
 [[motion]]
 name = "test"
 source = "capture:test"
