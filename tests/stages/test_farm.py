@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("distributed")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from tiny_capture import cli, write_tiny_capture  # noqa: E402
+from tiny_capture import QUICK_APPEARANCE, cli, write_tiny_capture  # noqa: E402
 
 PROJECT = """\
 [project]
@@ -28,12 +28,6 @@ dx = 0.05
 substeps = 20
 max_frames = 3
 
-# appearance is not what this test checks: a few iterations, not the stage's defaults
-[fit_appearance]
-iterations = 20
-body_faces = 500
-ao_rays = 8
-
 [[motion]]
 name = "test"
 source = "capture:test"
@@ -41,7 +35,7 @@ source = "capture:test"
 [[motion]]
 name = "again"
 source = "capture:train"
-"""
+""" + QUICK_APPEARANCE
 
 
 @pytest.fixture(scope="module")

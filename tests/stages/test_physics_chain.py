@@ -7,7 +7,7 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from tiny_capture import cli, write_tiny_capture  # noqa: E402
+from tiny_capture import QUICK_APPEARANCE, cli, write_tiny_capture  # noqa: E402
 
 PROJECT = """\
 [project]
@@ -27,16 +27,10 @@ substeps = 20
 [eval_physics]
 samples = 2000
 
-# appearance is not what this test checks: a few iterations, not the stage's defaults
-[fit_appearance]
-iterations = 20
-body_faces = 500
-ao_rays = 8
-
 [[motion]]
 name = "test"
 source = "capture:test"
-"""
+""" + QUICK_APPEARANCE
 
 
 @pytest.fixture(scope="module")

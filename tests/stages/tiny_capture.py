@@ -13,6 +13,16 @@ from pathlib import Path
 import numpy as np
 
 
+# For project files of tests that check the physics or the bake, not the appearance: training a
+# few iterations instead of fit_appearance's defaults (~100 s a build on 2 cores).
+QUICK_APPEARANCE = """
+[fit_appearance]
+iterations = 20
+body_faces = 500
+ao_rays = 8
+"""
+
+
 def cli(project, *args, timeout=900):
     """Run `avatarbake -p project ARGS` with the built-in stages; fail with its output."""
     env = {k: v for k, v in os.environ.items() if k != "AVATARBAKE_STAGES"}
