@@ -9,17 +9,9 @@ import warp as wp
 
 wp.config.quiet = True
 wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 BODY_SUBSET = 500
-
-
-def combined(scene, frames):
-    body = scene.body_frames[frames]
-    garment = scene.kinematic_garment_frames()[frames]
-    faces = np.concatenate([scene.body.faces, scene.garment.faces + body.shape[1]])
-    return np.concatenate([body, garment], axis=1), faces
 
 
 @pytest.fixture(scope="session")
@@ -38,6 +30,8 @@ def tiny_data(tiny_scene):
     from solver.gaussians.train import TrainingData
 
     scene, cameras = tiny_scene
+    from appearance_scenes import combined
+
     verts, faces = combined(scene, slice(0, 2))
     images, masks = ground_truth_images(verts, faces, cameras, ao_rays=8)
     nb = len(scene.body.faces)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import HERE, combined
+from appearance_scenes import HERE, combined
 
 PROJECT = """\
 [project]

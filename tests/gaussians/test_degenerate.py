@@ -1,7 +1,7 @@
 """Degenerate Gaussians must neither crash nor produce NaN, forward or backward."""
 
 import numpy as np
-from conftest import random_scene
+from gaussian_scenes import random_scene
 
 from solver.gaussians import Camera, Gaussians, render, render_backward
 

@@ -8,7 +8,7 @@ successive slopes is taken. A jump corrupts one or two slopes; a wrong gradient 
 
 import numpy as np
 import pytest
-from conftest import random_scene
+from gaussian_scenes import random_scene
 
 from solver.gaussians import Camera, Gaussians, render, render_backward
 

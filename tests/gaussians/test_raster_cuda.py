@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import warp as wp
-from conftest import random_scene
+from gaussian_scenes import random_scene
 
 from solver.gaussians import (
     BoundGaussians, Camera, Gaussians, bind_to_mesh, render, render_backward,

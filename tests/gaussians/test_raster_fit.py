@@ -1,7 +1,7 @@
 """A short optimisation through render + render_backward + photometric loss + Adam."""
 
 import numpy as np
-from conftest import random_scene
+from gaussian_scenes import random_scene
 
 from solver.gaussians import Adam, Camera, Gaussians, photometric_loss, psnr, render, render_backward
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import random_scene
+from gaussian_scenes import random_scene
 from reference import render_reference
 
 from solver.gaussians import Camera, Gaussians, render
