@@ -207,12 +207,12 @@ def main():
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
     ap.add_argument("--skip", default="", help="comma list of parts to skip: variants,dense,profile,fit,raster,agreement")
     ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
-    ap.add_argument("--variants", default="p2g_tile=1;splat_tile=1;p2g_tile=1,splat_tile=1;morton_particles=1;particle_block=256;"
-                    "collider_sample_spacing=1.0;gather_block=32;fused_stress=1;prepared_samples=1;block_list=1;check_every=0;"
-                    "stencil_lanes=3;fused_stress=1,prepared_samples=1,check_every=0,block_list=1;"
-                    "fused_stress=1,check_every=0,block_list=1,p2g_tile=1,splat_tile=1",
+    # the CUDA defaults since 2026-12-21 (fused_stress, block_list, morton_particles, check_every 0)
+    # each turned off, then the options still unmeasured or not defaults
+    ap.add_argument("--variants", default="fused_stress=0;check_every=50;morton_particles=0;block_list=0;gather_block=32;"
+                    "prepared_samples=1;stencil_lanes=27;stencil_lanes=3;particle_block=32;particle_block=128",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
-    ap.add_argument("--profile-variants", default="p2g_tile=1,splat_tile=1",
+    ap.add_argument("--profile-variants", default="gather_block=32",
                     help="';'-separated SolverConfig overrides whose per-kernel profile is taken too")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))

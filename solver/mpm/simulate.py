@@ -17,7 +17,7 @@ from .model import Control, build_model, clone_state, initial_state
 from .solver import FAULT_CFL, FAULT_NONFINITE, FAULT_OUTSIDE_GRID, MPMSolver, SolverConfig
 
 STRETCH_LIMIT = 3.0  # DESIGN.md success definition: no edge beyond 3x its rest length
-# check_every 0/None: times a frame whose garment reached the grid's edge is run again (each time
+# check_every 0: times a frame whose garment reached the grid's edge is run again (each time
 # on a grid padded for twice the spread the last attempt reached) before its result is kept with
 # the warning
 MAX_FRAME_RETRIES = 2
@@ -299,7 +299,7 @@ def simulate_garment(
     them (scene colliders appended by scene.append_colliders: a floor, a chair) only collide.
     None = all faces.
     """
-    cfg = config or SolverConfig()
+    cfg = (config or SolverConfig()).resolved(wp.get_device(device).is_cuda)
     if cfg.morton_particles and _renumberable(rest_vertices, faces, attachment):
         return _simulate_renumbered(rest_vertices, faces, attachment, materials, initial_vertices, initial_velocities, cfg,
                                     dict(body_faces=body_faces, body_frames=body_frames, fps=fps, dx=dx, substeps=substeps,
@@ -401,7 +401,7 @@ def simulate_garment(
     st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
     x_np, v_np = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(vel[:, 0])
     record(0, st, x_np)
-    # check_every 0/None: no host check inside a frame. The grid is sized at the frame's start for
+    # check_every 0: no host check inside a frame. The grid is sized at the frame's start for
     # the frame's growth; should the garment still reach the grid's edge (G2P's outside-grid
     # fault: a stencil lost nodes), the frame is run again from its start on a grown grid.
     in_frame_checks = bool(cfg.check_every)
@@ -471,7 +471,7 @@ def simulate_garment(
             dt = frame_dt / steps
             # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
             # only host reads inside a frame are the grid-size checks every check_every substeps
-            # (none with check_every 0/None).
+            # (none with check_every 0).
             chunk = solver.chunk_substeps()
             ts = time.perf_counter()
             tsc = time.thread_time()
@@ -539,7 +539,7 @@ def simulate_garment(
         "graph_captures": solver.graph_captures,
         "graph_launches": solver.graph_launches,
         "collider_samples_laid_total": int(n_samples_raw.sum()),
-        "frame_retries": frame_retries.tolist(),  # frames run again on a grown grid (check_every 0/None)
+        "frame_retries": frame_retries.tolist(),  # frames run again on a grown grid (check_every 0)
     }
     d3 = s0.d3.numpy().reshape(b, model.n_tris, 3)
     return SimResult(pos, vel, ok, reasons, warns, stretch, depth, n_sub, timing, d3)

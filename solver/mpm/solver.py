@@ -43,10 +43,12 @@ class SolverConfig:
     margin_cells: int | None = None
     recenter_every: int | None = None
     # Substeps between host checks that the grid is still large enough (each one waits for the
-    # device). 0 or None: no check inside a frame; the grid is sized at the frame's start for the
-    # whole frame's growth, and a frame whose garment still reaches the grid's edge (G2P's
-    # outside-grid fault) is run again from its start on a grown grid (simulate_garment).
-    check_every: int | None = 50
+    # device). 0: no check inside a frame; the grid is sized at the frame's start for the whole
+    # frame's growth, and a frame whose garment still reaches the grid's edge (G2P's
+    # outside-grid fault) is run again from its start on a grown grid (simulate_garment). None =
+    # per device: CPU 50 (a grid padded for a whole frame's growth costs the CPU's node passes
+    # more than the checks do), CUDA 0 (measured on an H100: 34.3 -> 31.4 ms a frame, bench/GPU_NOTES.md).
+    check_every: int | None = None
     damping: float = 0.0  # grid velocity decay rate [1/s]; 0 = none (the reference has none)
     dense_box: tuple | None = None  # (lo, hi): fixed-cube grid (the reference layout) instead
     element_momentum: bool = True  # element particles carry their quarter mass too (Jiang 2017); see docs
@@ -82,9 +84,10 @@ class SolverConfig:
     node_blocks: bool | None = None
     # With node_blocks: P2G also lists the blocks it flags (a compare-and-swap on each flag), and
     # the node pass walks that list with a fixed number of threads instead of launching a thread
-    # for every node of the box (most of which only read an unset flag and leave). Off until a
-    # GPU timing says the atomics cost less than the threads they save.
-    block_list: bool = False
+    # for every node of the box (most of which only read an unset flag and leave). None = per
+    # device: CUDA on (H100: 34.3 -> 34.0 ms a frame alone, within the run's noise, but part of
+    # the fastest measured set), CPU off (no node_blocks there).
+    block_list: bool | None = None
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
@@ -94,10 +97,11 @@ class SolverConfig:
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
-    # Off until measured: with warp-a-particle gathers (gather_block=32) only lane 0 runs the
-    # stress, which cost 4.7 ms/frame on an H200 (bench/GPU_NOTES.md); with gather_block=1 every
-    # thread does, and bench_gpu.py times it as a variant.
-    fused_stress: bool = False
+    # None = per device: CUDA on (H100, one thread a particle: 34.3 -> 31.5 ms a frame,
+    # bench/GPU_NOTES.md; with warp-a-particle gathers, gather_block=32, only lane 0 runs the
+    # stress, which cost 4.7 ms/frame on an H200), CPU off (there the launch it saves costs
+    # nothing, and the CPU results stay those of the plain step order).
+    fused_stress: bool | None = None
     # CUDA threads per block of the kernels that run a thread a particle (G2P, element update,
     # element stress, prepared samples): with Warp's 256, the bench dress's 10k vertices filled
     # 40 blocks, i.e. 40 of an H100's 132 multiprocessors, and these kernels wait on memory
@@ -122,8 +126,29 @@ class SolverConfig:
     # particle kernel then read and write neighbouring grid nodes (bench/count_tile_reuse.py on
     # the bench dress: a warp's gathers touch 149 instead of 179 32-byte sectors for vertices,
     # 106 instead of 179 for elements), so they hit sectors a neighbour already fetched. Changes
-    # only the float order of the P2G sums on the CPU. Off until a GPU timing says it pays.
-    morton_particles: bool = False
+    # only the float order of the P2G sums on the CPU. None = per device: CUDA on (H100: 35.4 ->
+    # 33.8 ms a frame alone; with fused_stress, block_list and check_every 0 28.6, the fastest
+    # measured set), CPU off.
+    morton_particles: bool | None = None
+
+    def resolved(self, cuda: bool) -> "SolverConfig":
+        """This config with every per-device None replaced by the value for a CUDA device or
+        the CPU (the comments above give each choice and the measurement behind it)."""
+        def pick(value, on_cuda, on_cpu):
+            return value if value is not None else (on_cuda if cuda else on_cpu)
+
+        node_blocks = bool(pick(self.node_blocks, True, False))
+        return dataclasses.replace(
+            self,
+            margin_cells=int(pick(self.margin_cells, 6, 3)),
+            recenter_every=int(pick(self.recenter_every, 10, 2)),
+            check_every=int(pick(self.check_every, 0, 50)),
+            stencil_lanes=int(pick(self.stencil_lanes, 9, 1)),
+            node_blocks=node_blocks,
+            block_list=bool(pick(self.block_list, True, False)) and node_blocks,
+            fused_stress=bool(pick(self.fused_stress, True, False)),
+            morton_particles=bool(pick(self.morton_particles, True, False)),
+        )
 
 
 class MPMSolver:
@@ -134,12 +159,12 @@ class MPMSolver:
             raise ValueError(f"dx must be > 0, got {dx!r}")
         self.model = model
         self.dx = float(dx)
-        self.config = config or SolverConfig()
         self.device = model.device
         cuda = wp.get_device(self.device).is_cuda
-        self.margin_cells = int(self.config.margin_cells if self.config.margin_cells is not None else (6 if cuda else 3))
-        self.recenter_every = int(self.config.recenter_every if self.config.recenter_every is not None else (10 if cuda else 2))
-        self.lanes = int(self.config.stencil_lanes if self.config.stencil_lanes is not None else (9 if cuda else 1))
+        self.config = (config or SolverConfig()).resolved(cuda)
+        self.margin_cells = self.config.margin_cells
+        self.recenter_every = self.config.recenter_every
+        self.lanes = self.config.stencil_lanes
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
         self.gather_block = int(self.config.gather_block)
@@ -151,7 +176,7 @@ class MPMSolver:
             raise ValueError(f"particle_block must be a multiple of 32 in 32..1024, got {self.config.particle_block}")
         # launch options of the thread-a-particle kernels (CUDA only; the CPU runs threads in turn)
         self._particle_launch = {"block_dim": int(self.config.particle_block)} if cuda else {}
-        self.node_blocks = bool(self.config.node_blocks if self.config.node_blocks is not None else cuda)
+        self.node_blocks = self.config.node_blocks
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
         self._no_vec4 = wp.zeros(0, dtype=wp.vec4, device=self.device)

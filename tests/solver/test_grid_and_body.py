@@ -125,7 +125,7 @@ def _parting_sheets(monkeypatch, margin, retries=None, dense_box=None):
     faces = np.concatenate([f, f + len(a)])
     vel = np.zeros_like(v)
     vel[: len(a), 0], vel[len(a):, 0] = -3.0, 3.0
-    cfg = SolverConfig(margin_cells=margin, check_every=None, dense_box=dense_box)
+    cfg = SolverConfig(margin_cells=margin, check_every=0, dense_box=dense_box)
     r = simulate_garment(v, faces, None, np.zeros((0, 3), int), np.zeros((3, 0, 3)), 25.0, CLOTH, 0.025, 10, config=cfg,
                          initial_velocities=vel)
     monkeypatch.undo()
@@ -133,7 +133,7 @@ def _parting_sheets(monkeypatch, margin, retries=None, dense_box=None):
 
 
 def test_a_frame_that_outgrows_its_grid_is_run_again_on_a_larger_one(monkeypatch):
-    """check_every=None (no host check inside a frame): a frame whose garment reached the grid's
+    """check_every=0 (no host check inside a frame): a frame whose garment reached the grid's
     edge is run again from its start on a grown grid, and its result is the one a grid that was
     large enough from the start gives (same nodes on the dx lattice, so the same sums)."""
     lost = _parting_sheets(monkeypatch, margin=2, retries=0)
