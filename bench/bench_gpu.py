@@ -207,12 +207,12 @@ def main():
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
     ap.add_argument("--skip", default="", help="comma list of parts to skip: variants,dense,profile,fit,raster,agreement")
     ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
-    # the CUDA defaults since 2026-12-21 (fused_stress, block_list, morton_particles, check_every 0)
-    # each turned off, then the options still unmeasured or not defaults
-    ap.add_argument("--variants", default="fused_stress=0;check_every=50;morton_particles=0;block_list=0;gather_block=32;"
-                    "prepared_samples=1;stencil_lanes=27;stencil_lanes=3;particle_block=32;particle_block=128",
+    # the CUDA defaults since 2026-12-21 (fused_stress, check_every 0) each turned off, then the
+    # opt-ins (measured no better on an H100 on 2026-12-21, bench/GPU_NOTES.md)
+    ap.add_argument("--variants", default="fused_stress=0;check_every=50;morton_particles=1;block_list=1;"
+                    "prepared_samples=1;stencil_lanes=27;particle_block=128",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
-    ap.add_argument("--profile-variants", default="gather_block=32",
+    ap.add_argument("--profile-variants", default="",
                     help="';'-separated SolverConfig overrides whose per-kernel profile is taken too")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
@@ -274,7 +274,10 @@ def main():
             rv = simulate(dress, dx, substeps, dev, min(n_frames, warm + 4), config=cfg)
             st = frame_stats(rv, warm)
             k = rv.positions.shape[1]
+            # the default over the same frames (later frames of the dress cost more)
+            same = 1e3 * float(np.mean(np.asarray(r.timing["frame_s"])[warm:len(rv.timing["frame_s"])]))
             sweep.append({"config": kwargs, "sim_ms_per_frame": st["sim_ms_per_frame"],
+                          "default_sim_ms_same_frames": round(same, 3),
                           "substep_loop_ms_per_frame": st["substep_loop_ms_per_frame"], "success": st["success"],
                           "collider_samples_splatted_max": st["collider_samples_splatted_max"], "frames": k - 1,
                           "max_vertex_diff_vs_default_m": float(np.abs(rv.positions - r.positions[:, :k]).max())})

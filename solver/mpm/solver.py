@@ -47,7 +47,8 @@ class SolverConfig:
     # frame's growth, and a frame whose garment still reaches the grid's edge (G2P's
     # outside-grid fault) is run again from its start on a grown grid (simulate_garment). None =
     # per device: CPU 50 (a grid padded for a whole frame's growth costs the CPU's node passes
-    # more than the checks do), CUDA 0 (measured on an H100: 34.3 -> 31.4 ms a frame, bench/GPU_NOTES.md).
+    # more than the checks do), CUDA 0 (H100: 33.8 -> 31.4 ms a frame alone; 31.6 -> 28.7 with
+    # fused_stress on; bench/GPU_NOTES.md, 2026-12-21).
     check_every: int | None = None
     damping: float = 0.0  # grid velocity decay rate [1/s]; 0 = none (the reference has none)
     dense_box: tuple | None = None  # (lo, hi): fixed-cube grid (the reference layout) instead
@@ -84,10 +85,10 @@ class SolverConfig:
     node_blocks: bool | None = None
     # With node_blocks: P2G also lists the blocks it flags (a compare-and-swap on each flag), and
     # the node pass walks that list with a fixed number of threads instead of launching a thread
-    # for every node of the box (most of which only read an unset flag and leave). None = per
-    # device: CUDA on (H100: 34.3 -> 34.0 ms a frame alone, within the run's noise, but part of
-    # the fastest measured set), CPU off (no node_blocks there).
-    block_list: bool | None = None
+    # for every node of the box (most of which only read an unset flag and leave). Off: on an
+    # H100 it measured no gain (bench/GPU_NOTES.md, 2026-12-21: 33.8 -> 34.0 ms a frame on the
+    # old defaults, 28.4 without it against 28.7 with it on today's), within a run's noise.
+    block_list: bool = False
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
@@ -97,8 +98,9 @@ class SolverConfig:
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
-    # None = per device: CUDA on (H100, one thread a particle: 34.3 -> 31.5 ms a frame,
-    # bench/GPU_NOTES.md; with warp-a-particle gathers, gather_block=32, only lane 0 runs the
+    # None = per device: CUDA on (H100, one thread a particle: 33.8 -> 31.5 ms a frame alone,
+    # 30.6 -> 28.7 with check_every 0; bench/GPU_NOTES.md, 2026-12-21; with warp-a-particle
+    # gathers, gather_block=32, only lane 0 runs the
     # stress, which cost 4.7 ms/frame on an H200), CPU off (there the launch it saves costs
     # nothing, and the CPU results stay those of the plain step order).
     fused_stress: bool | None = None
@@ -126,10 +128,10 @@ class SolverConfig:
     # particle kernel then read and write neighbouring grid nodes (bench/count_tile_reuse.py on
     # the bench dress: a warp's gathers touch 149 instead of 179 32-byte sectors for vertices,
     # 106 instead of 179 for elements), so they hit sectors a neighbour already fetched. Changes
-    # only the float order of the P2G sums on the CPU. None = per device: CUDA on (H100: 35.4 ->
-    # 33.8 ms a frame alone; with fused_stress, block_list and check_every 0 28.6, the fastest
-    # measured set), CPU off.
-    morton_particles: bool | None = None
+    # only the float order of the P2G sums on the CPU. Off: on an H100 it gave 35.4 -> 33.8 ms a
+    # frame on the old defaults but nothing on today's (28.5 without it against 28.7 with it,
+    # bench/GPU_NOTES.md 2026-12-21): the gathers it helps wait on latency, not on sectors.
+    morton_particles: bool = False
 
     def resolved(self, cuda: bool) -> "SolverConfig":
         """This config with every per-device None replaced by the value for a CUDA device or
@@ -145,9 +147,7 @@ class SolverConfig:
             check_every=int(pick(self.check_every, 0, 50)),
             stencil_lanes=int(pick(self.stencil_lanes, 9, 1)),
             node_blocks=node_blocks,
-            block_list=bool(pick(self.block_list, True, False)) and node_blocks,
             fused_stress=bool(pick(self.fused_stress, True, False)),
-            morton_particles=bool(pick(self.morton_particles, True, False)),
         )
 
 
