@@ -12,9 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import (TILE_BLOCK, TILE_BYTES, TILE_REACH, atomic_add_vec4, bspline_weights, face_interpolate, morton_codes,
-                      node_index, stencil_base, stencil_node, stencil_offset, surface_velocity, tile_entry, tile_flush,
-                      tile_or_grid_add, tile_pair_begin, xyz, xyzw)
+from .kernels import atomic_add_vec4, bspline_weights, face_interpolate, stencil_base, stencil_node, surface_velocity, xyz, xyzw
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -186,14 +184,6 @@ def face_levels(body_frames: np.ndarray, faces: np.ndarray, dx: float, spacing: 
     return np.clip(np.ceil(longest / (spacing * dx)).astype(np.int64), 1, MAX_LEVEL)
 
 
-def reorder_merged(order: np.ndarray, face: np.ndarray, bary: np.ndarray, start: np.ndarray, gfaces: np.ndarray):
-    """merge_samples' output with the merged samples in `order` (a permutation), face lists kept."""
-    counts = np.diff(start)[order]
-    new_start = np.concatenate([[0], np.cumsum(counts)]).astype(start.dtype)
-    take = np.repeat(start[:-1][order] - new_start[:-1], counts) + np.arange(new_start[-1])  # old index of each new entry
-    return face[order], bary[order], new_start, gfaces[take]
-
-
 MAX_CACHED_SAMPLES = 4_000_000  # above this (huge faces at a fine dx) samples are laid per frame
 
 
@@ -207,16 +197,11 @@ class BodySamples:
     the count on the device, so the captured graph stays valid from frame to frame.
     """
 
-    def __init__(self, body_faces: np.ndarray, body_frames: np.ndarray, dx: float, device, spacing: float = 0.5,
-                 morton: bool = False):
+    def __init__(self, body_faces: np.ndarray, body_frames: np.ndarray, dx: float, device, spacing: float = 0.5):
         levels = face_levels(body_frames, body_faces, dx, spacing)
         self.total_laid = int(((levels + 1) * (levels + 2) // 2).sum())
         ids, bary = face_samples(body_frames[0], body_faces, np.arange(body_faces.shape[0], dtype=np.int32), dx, spacing, levels=levels)
         face, bary, start, gfaces = merge_samples(body_faces, ids, bary)
-        if morton and face.size:
-            # the tiled splat's blocks must be compact patches: Morton order of the first frame
-            points = np.einsum("gi,gij->gj", bary.astype(np.float64), body_frames[0][body_faces[face]])
-            face, bary, start, gfaces = reorder_merged(np.argsort(morton_codes(points, dx), kind="stable"), face, bary, start, gfaces)
         self.size = int(face.size)
         self.vid = body_faces[face].astype(np.int64)
         self.bary = bary.astype(np.float64)
@@ -577,133 +562,6 @@ def splat_body(
     else:
         splat_attached_vertex(slot - n_sample_slots, lane, lanes, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces, body_v,
                               origin, dims, dx, n_verts, n_att, att_vw)
-
-
-# Tiled collider splat (SolverConfig.splat_tile; kernels.py's shared-memory tiles): a thread a
-# merged sample, TILE_BLOCK samples a block, in the Morton order BodySamples(morton=True) lays
-# them in (the per-frame selection keeps that order). The velocity and normal sums of a block
-# go through a pair of tiles around its middle sample.
-
-
-@wp.func
-def massed_stencil_nodes(grid_mv: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, dims: wp.vec3i) -> int:
-    """Bit q set where stencil node q (stencil_offset order) of `base` is on the grid and holds
-    garment mass. Constant 3-loops: Warp unrolls them, so the 27 reads issue together."""
-    bits = int(0)
-    for i in range(3):
-        for j in range(3):
-            for k in range(3):
-                n = node_index(b, base, i, j, k, dims)
-                held = grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0
-                bits = bits | wp.where(held, 1 << (i * 9 + j * 3 + k), 0)
-    return bits
-
-
-@wp.func
-def splat_sample_tiled(
-    b: int,
-    a: int,
-    tile: int,
-    tile_b: int,
-    lo: wp.vec3i,
-    sample_face: wp.array(dtype=int),
-    sample_bary: wp.array(dtype=wp.vec3),
-    group_start: wp.array(dtype=int),
-    group_faces: wp.array(dtype=int),
-    active: wp.array(dtype=int),
-    body_faces: wp.array(dtype=wp.vec3i),
-    body_x: wp.array(dtype=wp.vec3),
-    body_v: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    grid_mv: wp.array(dtype=wp.vec4),
-    col_vw: wp.array(dtype=wp.vec4),
-    col_n: wp.array(dtype=wp.vec4),
-    scratch: wp.array(dtype=wp.vec4),
-):
-    """splat_merged_sample of active sample a on instance b, one thread, through the tiles."""
-    s = active[a]
-    bc = sample_bary[s]
-    local = (face_interpolate(body_faces, body_x, sample_face[s], bc) - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    # which stencil nodes hold garment mass: 27 reads in one unrolled block, so they are in flight
-    # together (a thread a sample waits on each read's latency otherwise)
-    massed = massed_stencil_nodes(grid_mv, b, base, dims)
-    if massed == 0:
-        return
-    acc, vel = merged_normal_and_velocity(s, sample_face, bc, group_start, group_faces, body_faces, body_x, body_v)
-    mult = acc[3]
-    nrm = xyz(acc)
-    if mult <= 0.0:
-        return
-    for q in range(27):
-        if (massed >> q) & 1 != 0:
-            n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-            entry = tile_entry(tile, b, tile_b, base + stencil_offset(q), lo, n)
-            tile_or_grid_add(tile, entry, col_vw, n, xyzw((w * mult) * vel, w * mult), scratch)
-            tile_or_grid_add(tile + TILE_BYTES, entry, col_n, n, xyzw(w * nrm, 0.0), scratch)
-
-
-@wp.kernel
-def splat_body_tiled(
-    sample_face: wp.array(dtype=int),
-    sample_bary: wp.array(dtype=wp.vec3),
-    group_start: wp.array(dtype=int),
-    group_faces: wp.array(dtype=int),
-    active: wp.array(dtype=int),
-    n_active: wp.array(dtype=int),
-    body_faces: wp.array(dtype=wp.vec3i),
-    body_x: wp.array(dtype=wp.vec3),
-    body_v: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    n_samples: int,
-    n_sample_threads: int,
-    x: wp.array(dtype=wp.vec3),
-    vertex_mass: wp.array(dtype=float),
-    att_vertex: wp.array(dtype=int),
-    att_tri: wp.array(dtype=int),
-    att_bary: wp.array(dtype=wp.vec3),
-    n_verts: int,
-    n_att: int,
-    n_att_slots: int,
-    scratch: wp.array(dtype=wp.vec4),
-    grid_mv: wp.array(dtype=wp.vec4),
-    col_vw: wp.array(dtype=wp.vec4),
-    col_n: wp.array(dtype=wp.vec4),
-    att_vw: wp.array(dtype=wp.vec4),
-):
-    """splat_body (merged samples, then attached vertices) a thread a slot, the samples' sums
-    through shared tiles. Threads below n_sample_threads are sample slots b * n_samples + a, with
-    n_samples a multiple of TILE_BLOCK so that no block spans two instances; the rest are
-    attached vertices (straight to the grid). A block with no active sample (the launch covers
-    the whole sample set, the active ones come first) or of attached vertices leaves before the
-    tiles: the whole block, so every thread of the others reaches the tiles' barriers."""
-    tid = wp.tid()
-    if tid >= n_sample_threads:
-        if tid - n_sample_threads < n_att_slots:
-            splat_attached_vertex(tid - n_sample_threads, 0, 1, x, vertex_mass, att_vertex, att_tri, att_bary, body_faces,
-                                  body_v, origin, dims, dx, n_verts, n_att, att_vw)
-        return
-    n_active_now = n_active[0]
-    b = tid // n_samples
-    a = tid - b * n_samples
-    first = a - tid % TILE_BLOCK  # the block's first sample
-    if first >= n_active_now:
-        return
-    mid = active[wp.min(first + TILE_BLOCK // 2, n_active_now - 1)]
-    mid_point = face_interpolate(body_faces, body_x, sample_face[mid], sample_bary[mid])
-    lo = stencil_base((mid_point - origin[b]) / dx) - wp.vec3i(TILE_REACH)
-    tile = tile_pair_begin(tid, scratch)
-    if a < n_active_now:
-        splat_sample_tiled(b, a, tile, b, lo, sample_face, sample_bary, group_start, group_faces, active, body_faces, body_x,
-                           body_v, origin, dims, dx, grid_mv, col_vw, col_n, scratch)
-    tile_flush(tid, tile, col_vw, b, lo, dims, scratch)
-    tile_flush(tid, tile + TILE_BYTES, col_n, b, lo, dims, scratch)
 
 
 @wp.func

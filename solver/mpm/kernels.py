@@ -72,7 +72,7 @@ def col(m: wp.mat33, j: int) -> wp.vec3:
 # AVATARBAKE_VECTOR_ATOMICS=0 in the environment (read at import) keeps the per-component path
 # on every target: a way to rule the vector instruction out on an unusual toolchain or card.
 _VECTOR_ATOMICS = os.environ.get("AVATARBAKE_VECTOR_ATOMICS", "1") != "0"
-ATOMIC_ADD_VEC4_SOURCE = """
+_ATOMIC_ADD_VEC4 = """
 #if defined(__CUDA_ARCH__) && (__CUDA_ARCH__ >= 900) && VECTOR_ATOMICS
     asm volatile("red.global.add.v4.f32 [%0], {%1, %2, %3, %4};"
                  :: "l"(wp::address(buf, i)), "f"(value[0]), "f"(value[1]), "f"(value[2]), "f"(value[3]));
@@ -82,7 +82,7 @@ ATOMIC_ADD_VEC4_SOURCE = """
 """.replace("VECTOR_ATOMICS", "1" if _VECTOR_ATOMICS else "0")
 
 
-@wp.func_native(ATOMIC_ADD_VEC4_SOURCE)
+@wp.func_native(_ATOMIC_ADD_VEC4)
 def atomic_add_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
     """buf[i] += value, atomically per component (one vector reduction on sm_90)."""
     ...
@@ -676,144 +676,6 @@ def centre_grid(
         centre = 0.5 * (lo[b, c] + hi[b, c])
         o[c] = (wp.floor(centre / dx) - float(dims[c] / 2)) * dx
     origin[b] = o
-
-
-# --------------------------------------------------------------------------- shared-memory tiles
-# A scatter kernel's CUDA block adds into TILE^3-node float4 tiles in shared memory around one of
-# its particles, then writes each touched tile node to the grid with one atomic (the tiled P2G,
-# element_transfer.p2g_particles_tiled, and the tiled collider splat, collider.splat_body_tiled).
-# Blocks are TILE_BLOCK threads and must be compact patches: the particles come in a Morton
-# order (morton_codes). Every thread of a block must reach tile_begin and each tile_flush (their
-# barriers): a kernel using them has no early return except one that a whole block takes, and
-# its launch covers whole blocks.
-# On the CPU there is no tile: every add goes to the grid. AVATARBAKE_TILE_EMULATION=1 in the
-# environment (read at import; tests only) makes the CPU run the tile path instead, in a
-# `scratch` array: the CPU runs a launch's threads one after another, so a block's first thread
-# clears the tile and its last one flushes it, where CUDA has the barriers. That runs the tile
-# index arithmetic, the block layout and the early exits, which otherwise run only on a GPU.
-TILE = 10
-TILE_NODES = TILE * TILE * TILE
-TILE_REACH = 4  # a tile spans its particle's stencil base - TILE_REACH .. + TILE - 1 - TILE_REACH
-TILE_BLOCK = 64
-TILE_BYTES = 16 * TILE_NODES  # the second tile of tile_pair_begin starts this far from the first
-TILE_EMULATION = os.environ.get("AVATARBAKE_TILE_EMULATION", "0") == "1"
-
-
-def _tile_begin_source(tiles: int) -> str:
-    """Body of a native function that zeroes `tiles` consecutive tiles of the block's shared
-    memory (a static array of its own) and returns their shared-memory address; CPU: -1 (no
-    tile), or with the emulation 0 after the block's first thread cleared `scratch`."""
-    return """
-#if defined(__CUDA_ARCH__)
-    __shared__ __align__(16) float tiles[4 * NODES];
-    __syncthreads();  // a block that runs the kernel body again must not clear a tile still being flushed
-    for (int i = threadIdx.x; i < NODES; i += blockDim.x)
-        reinterpret_cast<float4*>(tiles)[i] = make_float4(0.0f, 0.0f, 0.0f, 0.0f);
-    __syncthreads();
-    return (int)__cvta_generic_to_shared(tiles);
-#elif EMULATION
-    if (tid % BLOCK == 0)
-        for (int i = 0; i < NODES; ++i)
-            scratch.data[i] = wp::vec4(0.0f);
-    return 0;
-#else
-    return -1;
-#endif
-""".replace("NODES", str(tiles * TILE_NODES)).replace("EMULATION", str(int(TILE_EMULATION))).replace("BLOCK", str(TILE_BLOCK))
-
-
-_TILE_ADD = """
-#if defined(__CUDA_ARCH__)
-    if (tile >= 0 && entry >= 0) {
-        const unsigned a = (unsigned)tile + 16u * (unsigned)entry;
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a), "f"(value[0]) : "memory");
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 4u), "f"(value[1]) : "memory");
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 8u), "f"(value[2]) : "memory");
-        asm volatile("red.shared.add.f32 [%0], %1;" :: "r"(a + 12u), "f"(value[3]) : "memory");
-        return;
-    }
-#elif EMULATION
-    if (tile >= 0 && entry >= 0) {
-        wp::vec4& s = scratch.data[tile / 16 + entry];
-        s = wp::add(s, value);
-        return;
-    }
-#endif
-    if (n >= 0) {
-GRID_ADD
-    }
-""".replace("GRID_ADD", ATOMIC_ADD_VEC4_SOURCE.replace("(buf, i)", "(buf, n)")).replace("EMULATION", str(int(TILE_EMULATION)))
-
-_TILE_FLUSH = """
-#if defined(__CUDA_ARCH__) || EMULATION
-#if defined(__CUDA_ARCH__)
-    __syncthreads();
-    const int first = threadIdx.x, step = blockDim.x;
-#else
-    if (tid % BLOCK != BLOCK - 1)  // the block's last thread flushes
-        return;
-    const int first = 0, step = 1;
-#endif
-    if (tile < 0)
-        return;
-    for (int i = first; i < TILE_NODES; i += step) {
-        float s0, s1, s2, s3;
-#if defined(__CUDA_ARCH__)
-        asm volatile("ld.shared.v4.f32 {%0, %1, %2, %3}, [%4];"
-                     : "=f"(s0), "=f"(s1), "=f"(s2), "=f"(s3) : "r"((unsigned)tile + 16u * (unsigned)i) : "memory");
-#else
-        const wp::vec4 e = scratch.data[tile / 16 + i];
-        s0 = e[0]; s1 = e[1]; s2 = e[2]; s3 = e[3];
-#endif
-        if (s0 != 0.0f || s1 != 0.0f || s2 != 0.0f || s3 != 0.0f) {
-            const int gi = lo[0] + i / (TILE * TILE);
-            const int gj = lo[1] + (i / TILE) % TILE;
-            const int gk = lo[2] + i % TILE;
-            const int n = ((b * dims[0] + gi) * dims[1] + gj) * dims[2] + gk;
-            const wp::vec4 value(s0, s1, s2, s3);
-GRID_ADD
-        }
-    }
-#endif
-""".replace("TILE_NODES", str(TILE_NODES)).replace("TILE", str(TILE)).replace("GRID_ADD", ATOMIC_ADD_VEC4_SOURCE.replace("(buf, i)", "(buf, n)")).replace("EMULATION", str(int(TILE_EMULATION))).replace("BLOCK", str(TILE_BLOCK))
-
-
-@wp.func_native(_tile_begin_source(1))
-def tile_begin(tid: int, scratch: wp.array(dtype=wp.vec4)) -> int:
-    """Zero this block's shared tile (every thread of the block must call it, once) and
-    return its shared-memory address; -1 on the CPU (no tile). tid: the launch's thread index,
-    scratch: the emulation's tile (CPU with AVATARBAKE_TILE_EMULATION=1; unused otherwise)."""
-    ...
-
-
-@wp.func_native(_tile_begin_source(2))
-def tile_pair_begin(tid: int, scratch: wp.array(dtype=wp.vec4)) -> int:
-    """tile_begin for two tiles, the second TILE_BYTES after the first."""
-    ...
-
-
-@wp.func_native(_TILE_ADD)
-def tile_or_grid_add(tile: int, entry: int, buf: wp.array(dtype=wp.vec4), n: int, value: wp.vec4,
-                     scratch: wp.array(dtype=wp.vec4)):
-    """Add `value` to tile entry `entry` (>= 0) of this block's tile, else to grid node n (>= 0)."""
-    ...
-
-
-@wp.func_native(_TILE_FLUSH)
-def tile_flush(tid: int, tile: int, buf: wp.array(dtype=wp.vec4), b: int, lo: wp.vec3i, dims: wp.vec3i,
-               scratch: wp.array(dtype=wp.vec4)):
-    """After every thread's adds: each touched tile node of instance b's grid (tile corner `lo`)
-    to the grid, one atomic each (every thread of the block must call it)."""
-    ...
-
-
-@wp.func
-def tile_entry(tile: int, b: int, tile_b: int, node: wp.vec3i, lo: wp.vec3i, n: int) -> int:
-    """Index of grid node `node` (flat n, -1 off the grid) in the tile at corner lo, or -1."""
-    r = node - lo
-    inside = (tile >= 0 and n >= 0 and b == tile_b and r[0] >= 0 and r[1] >= 0 and r[2] >= 0
-              and r[0] < TILE and r[1] < TILE and r[2] < TILE)
-    return wp.where(inside, (r[0] * TILE + r[1]) * TILE + r[2], -1)
 
 
 def morton_codes(points: np.ndarray, cell: float) -> np.ndarray:

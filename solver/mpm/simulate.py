@@ -335,7 +335,7 @@ def simulate_garment(
     samples = None
     spacing = cfg.collider_sample_spacing
     if cfg.merge_samples and col.BodySamples.fits(model.body_faces_np, frames, dx, spacing):
-        samples = col.BodySamples(model.body_faces_np, frames, dx, device, spacing, morton=cfg.splat_tile)
+        samples = col.BodySamples(model.body_faces_np, frames, dx, device, spacing)
         control.sample_face, control.sample_bary = samples.sample_face, samples.sample_bary
         control.group_start, control.group_faces = samples.group_start, samples.group_faces
         control.active, control.n_active, control.sample_capacity = samples.active, samples.n_active, samples.size

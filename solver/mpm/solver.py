@@ -110,19 +110,6 @@ class SolverConfig:
     # latency, which more multiprocessors hide in parallel. 64 spreads them over all of them;
     # bench_gpu.py times 256 as a variant. CPU: unused.
     particle_block: int = 64
-    # P2G through a shared-memory tile (element_transfer.p2g_particles_tiled): blocks of 64
-    # particles in a fixed Morton order of the rest pose add into a 10^3-node tile around the
-    # block's middle particle and write each touched node once. On the bench dress that is 3.4x
-    # fewer grid atomics (numpy count); the shared-memory adds and the tile's clear and flush
-    # are the price. Same sums on the CPU (no tile there), in Morton order. Off until a GPU
-    # timing says it pays.
-    p2g_tile: bool = False
-    # The collider splat through shared-memory tiles (collider.splat_body_tiled): a thread a
-    # merged body sample, the samples in a Morton order of the first frame (BodySamples), 64 a
-    # block adding their velocity and normal sums into two 10^3-node tiles. Merged samples only
-    # (prepared_samples is then unused). Same sums on the CPU, in Morton order. Off until a GPU
-    # timing says it pays.
-    splat_tile: bool = False
     # simulate_garment renumbers the garment's vertices and triangles in a Morton order of the
     # rest pose (results come back in the caller's order): neighbouring threads of every
     # particle kernel then read and write neighbouring grid nodes (bench/count_tile_reuse.py on
@@ -199,13 +186,6 @@ class MPMSolver:
         self.graph_captures = 0
         self.graph_launches = 0
         self._cuda = cuda
-        self._p2g_order = None
-        # the tiles' CPU emulation works in this array (kernels.TILE_EMULATION); unused otherwise
-        emulated = k.TILE_EMULATION and not cuda and (self.config.p2g_tile or self.config.splat_tile)
-        self._tile_scratch = wp.zeros(2 * k.TILE_NODES if emulated else 0, dtype=wp.vec4, device=self.device)
-        if self.config.p2g_tile:
-            order = et.morton_slot_order(model.rest_vertices, model.faces_np, self.dx)
-            self._p2g_order = wp.array(order, dtype=int, device=self.device)
         if self.config.dense_box is not None:
             lo, hi = (np.asarray(a, dtype=np.float64) for a in self.config.dense_box)
             dims = tuple(int(d) for d in np.ceil((hi - lo) / self.dx).astype(int) + 1)
@@ -382,14 +362,8 @@ class MPMSolver:
         inputs = [state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
                   self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
                   m.n_verts, max(m.n_tris, 1), n_vertex_slots]
-        if self._p2g_order is not None:
-            block = k.TILE_BLOCK
-            wp.launch(et.p2g_particles_tiled, dim=-(-len(self._p2g_order) // block) * block,
-                      inputs=[*inputs, self._p2g_order, self._tile_scratch],
-                      outputs=[self.grid_mv, *self._p2g_blocks()], device=dev, block_dim=block)
-        else:
-            wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
-                      outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
+        wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
+                  outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
 
     def _p2g_blocks(self):
         """(flags, list, count) that this substep's P2G marks."""
@@ -471,22 +445,6 @@ class MPMSolver:
         if slots == 0:
             return
         none_i = self._no_index
-        if merged and n_sample_slots and self.config.splat_tile:
-            block = k.TILE_BLOCK
-            stride = -(-width // block) * block  # each instance's samples in whole blocks
-            att_slots = m.n_instances * m.n_att
-            wp.launch(
-                col.splat_body_tiled,
-                dim=m.n_instances * stride + -(-att_slots // block) * block,
-                inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
-                        control.n_active, m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, stride,
-                        m.n_instances * stride, state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts,
-                        max(m.n_att, 1), att_slots, self._tile_scratch, self.grid_mv],
-                outputs=[self.col_vw, self.col_n, self.att_vw],
-                device=dev,
-                block_dim=block,
-            )
-            return
         prepared = merged and self.config.prepared_samples
         if prepared:
             if self._sample_values is None or len(self._sample_values[0]) != width:

@@ -27,12 +27,12 @@ def test_cuda_matches_cpu():
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
 @pytest.mark.parametrize("option", [dict(gather_block=32), dict(fused_stress=True), dict(prepared_samples=True),
                                     dict(block_list=True), dict(node_blocks=False), dict(particle_block=256),
-                                    dict(p2g_tile=True), dict(splat_tile=True), dict(morton_particles=True)])
+                                    dict(morton_particles=True)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths (a warp a particle in the gathers, stress in the element
     update, prepared collider samples, listed node blocks, the full node pass, Warp's default
-    block size, P2G and the collider splat through shared-memory tiles) move the cloth as the
-    CUDA defaults do, to float accumulation order."""
+    block size, the Morton renumbering) move the cloth as the CUDA defaults do, to float
+    accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     frames = static_frames(sv, 5)
