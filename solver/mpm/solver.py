@@ -19,8 +19,6 @@ FAULT_NONFINITE = 1
 FAULT_CFL = 2
 FAULT_OUTSIDE_GRID = 4
 
-# an axis that no longer fits grows to max(need, GROWTH_FACTOR x its size): fewer reallocations
-GROWTH_FACTOR = 1.1
 # block_list: the node pass runs this many node blocks' threads at once (a loop takes the rest):
 # about one wave of an H100 at 64 threads a block
 LISTED_BLOCKS_IN_FLIGHT = 4096
@@ -66,6 +64,16 @@ class SolverConfig:
     # kernels.py). None = per device: CPU 1 (the plain loop; its threads run one after another),
     # CUDA 9 (bench_gpu.py's --lanes sweep measures 1/3/9/27).
     stencil_lanes: int | None = None
+    # Threads that share one body sample's (or attached vertex's) scatter in the body splat;
+    # None = stencil_lanes. Apart from P2G's because the two kernels differ in work a node (the
+    # splat sums face normals once a sample, P2G reads a particle's state once): opt-in, timed
+    # by bench_gpu.py's variants.
+    splat_lanes: int | None = None
+    # An axis of the grid that no longer fits grows to max(need, growth_factor x its size).
+    # Each growth is a new allocation and so a new CUDA graph capture (on an H100 6 captures in 8
+    # frames of the bench dress at 1.1, bench/host_profile.py); a larger factor grows less often
+    # but makes the box, and a node pass that visits every box node, larger (block_list does not).
+    growth_factor: float = 1.1
     # Largest distance between neighbouring body collider samples along a face edge, in dx: a
     # face longer than this splats several samples (collider.face_samples). 1.5 (was 0.5, then
     # 1.0): on the demo skirt at dx 2 cm 1.5 splats 2.6x fewer samples than 1.0 (the mannequin's
@@ -154,6 +162,11 @@ class MPMSolver:
         self.lanes = self.config.stencil_lanes
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
+        self.splat_lanes = int(self.config.splat_lanes) if self.config.splat_lanes is not None else self.lanes
+        if not 1 <= self.splat_lanes <= 27:
+            raise ValueError(f"splat_lanes must be in 1..27, got {self.splat_lanes}")
+        if not self.config.growth_factor > 1.0:
+            raise ValueError(f"growth_factor must be > 1, got {self.config.growth_factor}")
         self.gather_block = int(self.config.gather_block)
         if self.gather_block not in (1, 32):
             raise ValueError(f"gather_block must be 1 or 32, got {self.gather_block}")
@@ -262,16 +275,16 @@ class MPMSolver:
         pad = 2 * (self.margin_cells + 2) + 2 * math.ceil(expected_growth / self.dx)
         need = np.ceil(extent / self.dx).astype(int) + pad
         if any(n > d for n, d in zip(need, self.dims)):
-            grow = np.maximum(need, np.ceil(np.asarray(self.dims) * GROWTH_FACTOR).astype(int))
+            grow = np.maximum(need, np.ceil(np.asarray(self.dims) * self.config.growth_factor).astype(int))
             self._allocate(tuple(int(g) if d < n else int(d) for g, n, d in zip(grow, need, self.dims)))
         self.recenter(state, measure=False)
 
     def grow_grid(self, state: State):
-        """Every axis GROWTH_FACTOR larger (at least two cells), then re-centred on the garment."""
+        """Every axis growth_factor larger (at least two cells), then re-centred on the garment."""
         if self.config.dense_box is not None:
             return
         d = np.asarray(self.dims)
-        self._allocate(tuple(int(x) for x in np.maximum(np.ceil(d * GROWTH_FACTOR), d + 2)))
+        self._allocate(tuple(int(x) for x in np.maximum(np.ceil(d * self.config.growth_factor), d + 2)))
         self.recenter(state)
 
     def restart_from(self, state: State):
@@ -462,12 +475,12 @@ class MPMSolver:
         sample_p, sample_vk, sample_n = self._sample_values if prepared else (self._no_body_x, self._no_vec4, self._no_body_x)
         wp.launch(
             col.splat_body,
-            dim=slots * self.lanes,
+            dim=slots * self.splat_lanes,
             inputs=[control.sample_face if merged else none_i, control.sample_bary if merged else self._no_body_x,
                     control.group_start if merged else none_i, control.group_faces if merged else none_i,
                     control.active if merged else none_i, control.n_active if merged else none_i,
                     m.body_faces, control.body_x, control.body_v, self.origin, dims, self.dx, max(width, 1), n_sample_slots,
-                    state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts, max(m.n_att, 1), self.lanes, int(prepared),
+                    state.x, m.vertex_mass, m.att_vertex, m.att_tri, m.att_bary, m.n_verts, max(m.n_att, 1), self.splat_lanes, int(prepared),
                     sample_p, sample_vk, sample_n, self.grid_mv],
             outputs=[self.col_vw, self.col_n, self.att_vw],
             device=dev,

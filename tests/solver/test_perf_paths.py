@@ -78,16 +78,34 @@ def test_stencil_lanes_split_the_scatter_without_changing_it():
     pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
     attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
 
-    def run(lanes):
+    def run(lanes, splat_lanes=None):
         return simulate_garment(v, f, attachment, sf, static_frames(sv, 6), 25.0, CLOTH, 0.025, 10,
-                                config=SolverConfig(margin_cells=4, stencil_lanes=lanes))
+                                config=SolverConfig(margin_cells=4, stencil_lanes=lanes, splat_lanes=splat_lanes))
 
     one = run(1)
     assert one.success.all()
-    for lanes in (4, 27):
-        split = run(lanes)
+    # the body splat's lanes apart from P2G's (splat_lanes) in both directions
+    for lanes, splat_lanes in ((4, None), (27, None), (1, 9), (9, 27)):
+        split = run(lanes, splat_lanes)
         assert split.success.all()
         np.testing.assert_allclose(split.positions, one.positions, atol=1e-5)
+
+
+@pytest.mark.parametrize("factor", [1.1, 1.5])
+def test_an_outgrown_grid_grows_by_the_growth_factor(factor):
+    """An axis the garment no longer fits grows to max(need, growth_factor x its size); an
+    axis that still fits keeps its size."""
+    v, f = sheet(6, 6, 0.2, 0.2, 0.0)
+    model = build_model(v, f, [CLOTH])
+    solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=2, growth_factor=factor))
+    state = initial_state(model, v)
+    solver.fit_grid(state)
+    before = np.asarray(solver.dims)
+    solver.fit_grid(state, expected_growth=0.03)  # 2 more cells a side than the first fit
+    after = np.asarray(solver.dims)
+    need = before + 4
+    assert np.all(after >= need)
+    assert np.all(after == np.maximum(need, np.ceil(before * factor).astype(int)))
 
 
 def test_tight_cpu_box_equals_wide_box():
@@ -318,7 +336,8 @@ def test_prepared_samples_give_the_same_motion():
     np.testing.assert_array_equal(a.positions, b.positions)
 
 
-@pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(stencil_lanes=0)])
+@pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(stencil_lanes=0),
+                                    dict(splat_lanes=28), dict(growth_factor=1.0)])
 def test_launch_shape_settings_are_checked(option):
     """A launch shape the device cannot run is refused with the setting's name (gather_block=32
     needs CUDA; a block must be a multiple of a 32-thread warp, at most 1024 threads)."""
