@@ -207,10 +207,11 @@ def main():
     ap.add_argument("--hbm-gbps", type=float, default=None, help="override the HBM bandwidth used for the floor")
     ap.add_argument("--skip", default="", help="comma list of parts to skip: variants,dense,profile,fit,raster,agreement")
     ap.add_argument("--fit-frames", type=int, default=25, help="frames of the timed physics fit (issue 6/10)")
-    # the CUDA defaults since 2026-12-21 (fused_stress, check_every 0) each turned off, then the
-    # opt-ins (measured no better on an H100 on 2026-12-21, bench/GPU_NOTES.md)
-    ap.add_argument("--variants", default="fused_stress=0;check_every=50;morton_particles=1;block_list=1;"
-                    "prepared_samples=1;stencil_lanes=27;particle_block=128",
+    # the CUDA defaults since 2026-12-21 (fused_stress, check_every 0, block_list with
+    # growth_factor 1.3) each turned off, then the opt-ins (measured no better on an H100 on
+    # 2026-12-21, bench/GPU_NOTES.md)
+    ap.add_argument("--variants", default="fused_stress=0;check_every=50;block_list=0,growth_factor=1.1;growth_factor=1.1;"
+                    "morton_particles=1;prepared_samples=1;splat_lanes=27;particle_block=128",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     ap.add_argument("--profile-variants", default="",
                     help="';'-separated SolverConfig overrides whose per-kernel profile is taken too")

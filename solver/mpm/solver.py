@@ -73,7 +73,8 @@ class SolverConfig:
     # Each growth is a new allocation and so a new CUDA graph capture (on an H100 6 captures in 8
     # frames of the bench dress at 1.1, bench/host_profile.py); a larger factor grows less often
     # but makes the box, and a node pass that visits every box node, larger (block_list does not).
-    growth_factor: float = 1.1
+    # None = per device: CUDA 1.3 (with block_list, above), CPU 1.1 (its node pass costs per node).
+    growth_factor: float | None = None
     # Largest distance between neighbouring body collider samples along a face edge, in dx: a
     # face longer than this splats several samples (collider.face_samples). 1.5 (was 0.5, then
     # 1.0): on the demo skirt at dx 2 cm 1.5 splats 2.6x fewer samples than 1.0 (the mannequin's
@@ -93,10 +94,11 @@ class SolverConfig:
     node_blocks: bool | None = None
     # With node_blocks: P2G also lists the blocks it flags (a compare-and-swap on each flag), and
     # the node pass walks that list with a fixed number of threads instead of launching a thread
-    # for every node of the box (most of which only read an unset flag and leave). Off: on an
-    # H100 it measured no gain (bench/GPU_NOTES.md, 2026-12-21: 33.8 -> 34.0 ms a frame on the
-    # old defaults, 28.4 without it against 28.7 with it on today's), within a run's noise.
-    block_list: bool = False
+    # for every node of the box (most of which only read an unset flag and leave), so the node
+    # pass no longer costs by box size. None = per device: CUDA on, with growth_factor 1.3 (H100,
+    # interleaved in one call: 28.5 -> 27.9 ms a frame, median of 3; alone it measured no gain,
+    # 33.8 -> 34.0; bench/GPU_NOTES.md 2026-12-21), CPU off (no node_blocks there).
+    block_list: bool | None = None
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
@@ -142,7 +144,9 @@ class SolverConfig:
             check_every=int(pick(self.check_every, 0, 50)),
             stencil_lanes=int(pick(self.stencil_lanes, 9, 1)),
             node_blocks=node_blocks,
+            block_list=bool(pick(self.block_list, True, False)) and node_blocks,
             fused_stress=bool(pick(self.fused_stress, True, False)),
+            growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
         )
 
 
