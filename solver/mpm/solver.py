@@ -66,8 +66,8 @@ class SolverConfig:
     stencil_lanes: int | None = None
     # Threads that share one body sample's (or attached vertex's) scatter in the body splat;
     # None = stencil_lanes. Apart from P2G's because the two kernels differ in work a node (the
-    # splat sums face normals once a sample, P2G reads a particle's state once): opt-in, timed
-    # by bench_gpu.py's variants.
+    # splat sums face normals once a sample, P2G reads a particle's state once). P2G's 9 measured
+    # best on an H100 (2026-12-21: 27 lanes +1.2 to +1.4 ms a frame, 18 +0.9 to +3.3, 3 +4.6 to +6.4).
     splat_lanes: int | None = None
     # An axis of the grid that no longer fits grows to max(need, growth_factor x its size).
     # Each growth is a new allocation and so a new CUDA graph capture (on an H100 6 captures in 8
@@ -85,8 +85,8 @@ class SolverConfig:
     collider_sample_spacing: float = 1.5
     # Threads per particle in the gathers (G2P, element update): 1 = a thread a particle (the
     # measured path); 32 (CUDA only) = one warp a particle, each thread reads one stencil node
-    # and warp shuffles add them. 32 is NOT yet measured or run on a GPU (a tile_sum version of
-    # it measured slower than 1 on an H200, bench/GPU_NOTES.md): opt in only to time it.
+    # and warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against
+    # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
@@ -102,23 +102,22 @@ class SolverConfig:
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
-    # to `stencil_lanes` times a sample). Same values either way; off until a GPU timing says
-    # the extra launch pays.
+    # to `stencil_lanes` times a sample). Same values either way; off: no gain on an H100
+    # (2026-12-21: +0.3 and -0.3 ms a frame in two calls, bench/GPU_NOTES.md).
     prepared_samples: bool = False
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
     # None = per device: CUDA on (H100, one thread a particle: 33.8 -> 31.5 ms a frame alone,
-    # 30.6 -> 28.7 with check_every 0; bench/GPU_NOTES.md, 2026-12-21; with warp-a-particle
-    # gathers, gather_block=32, only lane 0 runs the
-    # stress, which cost 4.7 ms/frame on an H200), CPU off (there the launch it saves costs
-    # nothing, and the CPU results stay those of the plain step order).
+    # 30.6 -> 28.7 with check_every 0; bench/GPU_NOTES.md, 2026-12-21; with gather_block=32
+    # only lane 0 runs the stress, which cost 4.7 ms/frame on an H200), CPU off (there the
+    # launch it saves costs nothing, and the CPU results stay those of the plain step order).
     fused_stress: bool | None = None
     # CUDA threads per block of the kernels that run a thread a particle (G2P, element update,
     # element stress, prepared samples): with Warp's 256, the bench dress's 10k vertices filled
     # 40 blocks, i.e. 40 of an H100's 132 multiprocessors, and these kernels wait on memory
     # latency, which more multiprocessors hide in parallel. 64 spreads them over all of them;
-    # bench_gpu.py times 256 as a variant. CPU: unused.
+    # on an H100 32, 128 and 256 measured within 1 ms a frame of it (2026-12-21). CPU: unused.
     particle_block: int = 64
     # simulate_garment renumbers the garment's vertices and triangles in a Morton order of the
     # rest pose (results come back in the caller's order): neighbouring threads of every
