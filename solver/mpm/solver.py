@@ -142,6 +142,7 @@ class SolverConfig:
             recenter_every=int(pick(self.recenter_every, 10, 2)),
             check_every=int(pick(self.check_every, 0, 50)),
             stencil_lanes=int(pick(self.stencil_lanes, 9, 1)),
+            splat_lanes=int(self.splat_lanes if self.splat_lanes is not None else pick(self.stencil_lanes, 9, 1)),
             node_blocks=node_blocks,
             block_list=bool(pick(self.block_list, True, False)) and node_blocks,
             fused_stress=bool(pick(self.fused_stress, True, False)),
@@ -165,7 +166,7 @@ class MPMSolver:
         self.lanes = self.config.stencil_lanes
         if not 1 <= self.lanes <= 27:
             raise ValueError(f"stencil_lanes must be in 1..27, got {self.lanes}")
-        self.splat_lanes = int(self.config.splat_lanes) if self.config.splat_lanes is not None else self.lanes
+        self.splat_lanes = self.config.splat_lanes
         if not 1 <= self.splat_lanes <= 27:
             raise ValueError(f"splat_lanes must be in 1..27, got {self.splat_lanes}")
         if not self.config.growth_factor > 1.0:

@@ -25,14 +25,15 @@ def test_cuda_matches_cpu():
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(gather_block=32), dict(fused_stress=True), dict(prepared_samples=True),
-                                    dict(block_list=True), dict(node_blocks=False), dict(particle_block=256),
-                                    dict(morton_particles=True)])
+@pytest.mark.parametrize("option", [dict(gather_block=32), dict(fused_stress=False), dict(prepared_samples=True),
+                                    dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
+                                    dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1)])
 def test_cuda_fast_paths_keep_the_motion(option):
-    """The GPU-only and opt-in paths (a warp a particle in the gathers, stress in the element
-    update, prepared collider samples, listed node blocks, the full node pass, Warp's default
-    block size, the Morton renumbering) move the cloth as the CUDA defaults do, to float
-    accumulation order."""
+    """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in
+    the gathers, a separate element-stress launch, prepared collider samples, the node pass over
+    every box node or every flagged block, Warp's default block size, the Morton renumbering,
+    host grid checks inside a frame, the CPU's growth factor) move the cloth as the CUDA
+    defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     frames = static_frames(sv, 5)
@@ -45,10 +46,10 @@ def test_cuda_fast_paths_keep_the_motion(option):
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(), dict(block_list=True), dict(fused_stress=True)])
+@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False)])
 def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
     """A chunk of an odd number of substeps ends on the other flag/list parity (and, with
-    fused_stress, on the other state): replayed graphs must pick up where the last one left off,
+    fused_stress, the CUDA default, on the other state): replayed graphs must pick up where the last one left off,
     as plain launches do."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
