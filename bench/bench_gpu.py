@@ -210,9 +210,16 @@ def main():
     # the CUDA defaults since 2026-12-21 (fused_stress, check_every 0, block_list with
     # growth_factor 1.3) each turned off, then the opt-ins (measured no better on an H100 on
     # 2026-12-21, bench/GPU_NOTES.md)
-    ap.add_argument("--variants", default="fused_stress=0;check_every=50;block_list=0,growth_factor=1.1;growth_factor=1.1;"
-                    "morton_particles=1;prepared_samples=1;splat_lanes=27;particle_block=128",
+    # and the levers of 2026-12-22 (overlap_prepare, first_box_headroom: CUDA defaults; gather_block
+    # 4 and 8: opt-in; a longer re-centring period), with fused_stress=1 (= the default) as a
+    # control of the noise between runs
+    ap.add_argument("--variants", default="fused_stress=1;overlap_prepare=0;gather_block=4;gather_block=8;"
+                    "gather_block=4,element_gather_block=1;gather_block=8,element_gather_block=1;margin_cells=20,recenter_every=20;"
+                    "fused_stress=0;check_every=50;block_list=0,growth_factor=1.1",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
+    ap.add_argument("--config", default="",
+                    help="SolverConfig overrides (key=value,...) of the headline run (recorded in settings): to time a "
+                         "setting over all frames, e.g. one that acts only in later frames")
     ap.add_argument("--profile-variants", default="",
                     help="';'-separated SolverConfig overrides whose per-kernel profile is taken too")
     args = ap.parse_args()
@@ -249,8 +256,14 @@ def main():
     print("settings", json.dumps(settings), flush=True)
 
     # 1. moving-box grid (the default), warm-up run first (kernel compilation), then timed
-    simulate(dress, dx, substeps, dev, 1)
-    r = simulate(dress, dx, substeps, dev, n_frames)
+    headline = None
+    if args.config:
+        from solver.mpm import SolverConfig
+
+        settings["config"] = parse_overrides(args.config)
+        headline = SolverConfig(**settings["config"])
+    simulate(dress, dx, substeps, dev, 1, config=headline)
+    r = simulate(dress, dx, substeps, dev, n_frames, config=headline)
     box = frame_stats(r, warm)
     rec["box"] = box
     rec["sim_ms_per_frame"] = box["sim_ms_per_frame"]

@@ -88,13 +88,18 @@ def atomic_add_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
     ...
 
 
-# Sum over the 32 threads of a warp (tree of shuffles; lane 0 gets the total). Every thread of
-# the warp must call it: the gathers launch one 32-thread block a particle. CPU: the value.
-_WARP_SUM = """
+# Sum over a group of `lanes` consecutive threads of a warp (lanes a power of two <= 32; a
+# butterfly of shuffles, so every thread of the group gets the total). The group's threads must
+# all call it: the gathers launch `lanes` threads a particle in blocks of a multiple of 32
+# threads, so a group never straddles two warps. CPU: the value.
+_LANE_SUM = """
 #if defined(__CUDA_ARCH__)
     float r = value;
-    for (int offset = 16; offset > 0; offset >>= 1)
-        r += __shfl_down_sync(0xffffffffu, r, offset);
+    const unsigned group = (unsigned)lanes;
+    const unsigned first = (threadIdx.x & 31u) & ~(group - 1u);
+    const unsigned mask = group >= 32u ? 0xffffffffu : (((1u << group) - 1u) << first);
+    for (unsigned offset = group >> 1; offset > 0u; offset >>= 1)
+        r += __shfl_xor_sync(mask, r, offset, group);
     return r;
 #else
     return value;
@@ -102,9 +107,36 @@ _WARP_SUM = """
 """
 
 
-@wp.func_native(_WARP_SUM)
-def warp_sum(value: float) -> float:
-    """Sum of `value` over the calling warp, in lane 0."""
+@wp.func_native(_LANE_SUM)
+def lane_sum(value: float, lanes: int) -> float:
+    """Sum of `value` over the calling thread's group of `lanes` threads."""
+    ...
+
+
+# Minimum / maximum over the 32 threads of a warp (every thread gets it); all 32 must call it.
+# CPU: the value.
+_WARP_MIN = """
+#if defined(__CUDA_ARCH__)
+    float r = value;
+    for (int offset = 16; offset > 0; offset >>= 1)
+        r = fminf(r, __shfl_xor_sync(0xffffffffu, r, offset));
+    return r;
+#else
+    return value;
+#endif
+"""
+_WARP_MAX = _WARP_MIN.replace("fminf", "fmaxf")
+
+
+@wp.func_native(_WARP_MIN)
+def warp_min(value: float) -> float:
+    """Minimum of `value` over the calling warp."""
+    ...
+
+
+@wp.func_native(_WARP_MAX)
+def warp_max(value: float) -> float:
+    """Maximum of `value` over the calling warp."""
     ...
 
 
@@ -462,8 +494,8 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx:
 def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: int, lanes: int, dims: wp.vec3i, dx: float):
     """(v, C, outside) of the particle at grid coordinate `local` on instance b's grid: the APIC
     gather over its 27 stencil nodes. lanes = 1: one thread, constant loops (Warp unrolls them).
-    lanes = 32 (a 32-thread block a particle, CUDA): thread `lane` reads node `lane`, warp
-    shuffles add them up; the sums are valid in lane 0 only."""
+    lanes = 4, 8 or 32 (CUDA, SolverConfig.gather_block): thread `lane` reads nodes lane,
+    lane + lanes, ... and shuffles add the group's shares (lane_sum); every lane gets the sums."""
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
@@ -477,14 +509,19 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
                 for k in range(3):
                     v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, c_scale, v, c, outside)
     else:
-        if lane < 27:
-            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, dx, c_scale, v, c, outside)
-        v = wp.vec3(warp_sum(v[0]), warp_sum(v[1]), warp_sum(v[2]))
+        # a constant trip count (7 = 27 nodes over 4 lanes) so the reads unroll; a step past the
+        # stencil for every lane of the group is skipped, one past it for some lanes reads nothing
+        for i in range(7):
+            if i * lanes < 27:
+                q = lane + i * lanes
+                if q < 27:
+                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, q, dims, dx, c_scale, v, c, outside)
+        v = wp.vec3(lane_sum(v[0], lanes), lane_sum(v[1], lanes), lane_sum(v[2], lanes))
         for r in range(3):
-            c[r, 0] = warp_sum(c[r, 0])
-            c[r, 1] = warp_sum(c[r, 1])
-            c[r, 2] = warp_sum(c[r, 2])
-        outside = int(warp_sum(float(outside)))
+            c[r, 0] = lane_sum(c[r, 0], lanes)
+            c[r, 1] = lane_sum(c[r, 1], lanes)
+            c[r, 2] = lane_sum(c[r, 2], lanes)
+        outside = int(lane_sum(float(outside), lanes))
     return v, c, outside
 
 
@@ -520,8 +557,8 @@ def g2p_vertices(
     body position and velocity. body_x is the body at the end of the substep (update_nodes
     advanced it). With clear_force, vertex_force is zeroed for update_elements to fill.
 
-    Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 32 (CUDA, launched
-    with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
+    Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 4, 8 or 32 (CUDA,
+    blocks of a multiple of 32 threads) share the 27 stencil reads (apic_gather), and lane 0
     writes the vertex."""
     p, lane = wp.tid()
     b = p // n_verts
@@ -640,12 +677,15 @@ def particle_bounds(
     x: wp.array(dtype=wp.vec3),
     n_verts: int,
     threads_per_instance: int,
+    warp_reduce: int,
     lo: wp.array2d(dtype=float),
     hi: wp.array2d(dtype=float),
 ):
     """Garment box per instance. Thread t of instance b takes vertices t, t + T, ... (T =
     threads_per_instance) and adds one min and one max per axis: a thread a vertex would put
-    every vertex's atomics on the same six addresses (38 us a launch on an H200 for 10k)."""
+    every vertex's atomics on the same six addresses (38 us a launch on an H200 for 10k). With
+    warp_reduce (CUDA, T a multiple of 32) a warp first reduces its threads' boxes by shuffles
+    and its first thread alone adds them: 32 times fewer atomics on those six addresses."""
     tid = wp.tid()
     b = tid // threads_per_instance
     t = tid - b * threads_per_instance
@@ -655,6 +695,11 @@ def particle_bounds(
         q = x[b * n_verts + i]
         q_lo = wp.min(q_lo, q)
         q_hi = wp.max(q_hi, q)
+    if warp_reduce != 0:
+        q_lo = wp.vec3(warp_min(q_lo[0]), warp_min(q_lo[1]), warp_min(q_lo[2]))
+        q_hi = wp.vec3(warp_max(q_hi[0]), warp_max(q_hi[1]), warp_max(q_hi[2]))
+        if t % 32 != 0:
+            return
     if t < n_verts:
         for c in range(3):
             wp.atomic_min(lo, b, c, q_lo[c])

@@ -434,7 +434,7 @@ def simulate_garment(
             else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
                 expected_growth = spread_speed(v_np, near_body) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
             reallocations = solver.grid_reallocations
-            solver.fit_grid(s0, expected_growth=expected_growth)
+            solver.fit_grid(s0, expected_growth=expected_growth, host_x=x_np)
             if attempt and solver.grid_reallocations == reallocations:
                 solver.grow_grid(s0)  # the padding already held that much: the edge came from elsewhere
             # Body faces that can reach any instance's grid during this frame (device: the grid box

@@ -24,6 +24,11 @@ FAULT_OUTSIDE_GRID = 4
 LISTED_BLOCKS_IN_FLIGHT = 4096
 # captured substep chunks kept per solver (run_substeps): a frame's chunk, and the shorter last one
 MAX_CACHED_GRAPHS = 4
+# threads an instance of the garment-bounds reduction on CUDA (a multiple of 32: warp shuffles)
+BOUNDS_THREADS = 1024
+# threads a particle in the gathers (SolverConfig.gather_block): powers of two that divide a warp
+# (a group of them shuffles within one warp) and leave at most 7 stencil nodes a thread
+GATHER_LANES = (1, 4, 8, 32)
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
@@ -88,6 +93,10 @@ class SolverConfig:
     # and warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against
     # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
+    # The element update's own count (None = gather_block): after its gather, lane 0 alone runs
+    # the element's return mapping and stress, so more lanes there leave more threads idle than
+    # in G2P, whose per-vertex work after the gather is short.
+    element_gather_block: int | None = None
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -99,12 +108,26 @@ class SolverConfig:
     # interleaved in one call: 28.5 -> 27.9 ms a frame, median of 3; alone it measured no gain,
     # 33.8 -> 34.0; bench/GPU_NOTES.md 2026-12-21), CPU off (no node_blocks there).
     block_list: bool | None = None
+    # Each axis of the first grid box is this factor larger than the garment needs (later growths
+    # get growth_factor): each growth is a new allocation and so a new graph capture, host time
+    # in the middle of a frame (the bench dress grew its box at frames 1 and 6 of 8 with 1.0,
+    # and frame 6 took 33 ms against 27-28 for its neighbours on an H100), while with block_list
+    # a larger box costs the substeps nothing. None = per device: CUDA 1.6, CPU 1.0 (there the
+    # node pass costs per box node).
+    first_box_headroom: float | None = None
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
     # to `stencil_lanes` times a sample). Same values either way; off: no gain on an H100
     # (2026-12-21: +0.3 and -0.3 ms a frame in two calls, bench/GPU_NOTES.md).
     prepared_samples: bool = False
+    # On CUDA, compute those per-sample values (prepared_samples) on a second stream of the
+    # captured graph: a substep's body samples depend only on the body, which the previous
+    # substep's node pass moved, so their preparation runs beside that substep's G2P and element
+    # update and this substep's P2G, kernels that fill a few percent of the card, and the splat
+    # after P2G only reads them. Same values as prepared_samples. None = per device: CUDA on,
+    # CPU off (one thread runs every kernel there; prepared_samples alone decides).
+    overlap_prepare: bool | None = None
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
@@ -147,6 +170,9 @@ class SolverConfig:
             block_list=bool(pick(self.block_list, True, False)) and node_blocks,
             fused_stress=bool(pick(self.fused_stress, True, False)),
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
+            overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
+            first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
+            element_gather_block=int(self.gather_block if self.element_gather_block is None else self.element_gather_block),
         )
 
 
@@ -172,10 +198,13 @@ class MPMSolver:
         if not self.config.growth_factor > 1.0:
             raise ValueError(f"growth_factor must be > 1, got {self.config.growth_factor}")
         self.gather_block = int(self.config.gather_block)
-        if self.gather_block not in (1, 32):
-            raise ValueError(f"gather_block must be 1 or 32, got {self.gather_block}")
-        if self.gather_block == 32 and not cuda:
-            raise ValueError(f"gather_block=32 (a warp a particle) needs a CUDA device, not {self.device}")
+        self.element_gather_block = int(self.config.element_gather_block)
+        for name, lanes in (("gather_block", self.gather_block), ("element_gather_block", self.element_gather_block)):
+            if lanes not in GATHER_LANES:
+                raise ValueError(f"{name} must be one of {GATHER_LANES}, got {lanes}")
+            if lanes > 1 and not cuda:
+                raise ValueError(f"{name}={lanes} (threads sharing a particle's gather through warp shuffles) needs a CUDA "
+                                 f"device, not {self.device}")
         if not (32 <= self.config.particle_block <= 1024 and self.config.particle_block % 32 == 0):
             raise ValueError(f"particle_block must be a multiple of 32 in 32..1024, got {self.config.particle_block}")
         # launch options of the thread-a-particle kernels (CUDA only; the CPU runs threads in turn)
@@ -185,6 +214,10 @@ class MPMSolver:
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
         self._no_vec4 = wp.zeros(0, dtype=wp.vec4, device=self.device)
         self._sample_values = None  # (point, velocity + face count, normal sum) per merged sample slot (prepared_samples)
+        # overlap_prepare: the stream the samples are prepared on, and whether a preparation for
+        # the next splat is in flight there (issued inside a captured chunk only)
+        self._prepare_stream = wp.Stream(self.device) if self.config.overlap_prepare else None
+        self._prepare_pending = False
         b = model.n_instances
         self.origin = wp.zeros(b, dtype=wp.vec3, device=self.device)
         self.bounds_lo = wp.zeros((b, 3), dtype=float, device=self.device)
@@ -256,30 +289,42 @@ class MPMSolver:
     def _measure_bounds(self, state: State):
         self.bounds_lo.fill_(1.0e30)
         self.bounds_hi.fill_(-1.0e30)
-        # CUDA: 256 threads an instance, each folding ~V/256 vertices (coalesced) before its
-        # atomics; the CPU runs threads one by one, so one thread an instance
-        per_instance = min(256, self.model.n_verts) if self._cuda else 1
+        # CUDA: 1024 threads an instance, each folding ~V/1024 vertices (coalesced), reduced a warp
+        # at a time before the atomics (an H100 ran the 256-thread version without the warp
+        # reduction at 20-24 us, on the critical path once a chunk); the CPU runs threads one by
+        # one, so one thread an instance
+        per_instance = BOUNDS_THREADS if self._cuda else 1
         wp.launch(k.particle_bounds, dim=self.model.n_instances * per_instance,
-                  inputs=[state.x, self.model.n_verts, per_instance, self.bounds_lo, self.bounds_hi], device=self.device)
+                  inputs=[state.x, self.model.n_verts, per_instance, int(self._cuda), self.bounds_lo, self.bounds_hi],
+                  device=self.device, **({"block_dim": 256} if self._cuda else {}))
 
     def garment_bounds(self, state: State):
         """(lo, hi) host arrays (B, 3) of the garment's box."""
         self._measure_bounds(state)
         return self.bounds_lo.numpy().astype(np.float64), self.bounds_hi.numpy().astype(np.float64)
 
-    def fit_grid(self, state: State, expected_growth: float = 0.0):
+    def fit_grid(self, state: State, expected_growth: float = 0.0, host_x: np.ndarray | None = None):
         """Host check once per frame: grow the grid if the garment's box (+margin) no longer fits.
 
         expected_growth [m] pads for how far the garment may spread before the next check.
+        host_x: (B, V, 3) the host's copy of state.x, when it has one (simulate_garment reads the
+        garment every frame): the box then comes from it and the device is not waited for.
         """
         if self.config.dense_box is not None:
             return
-        lo, hi = self.garment_bounds(state)
+        if host_x is not None and host_x.size:
+            self._measure_bounds(state)  # for the re-centring below, on the device
+            lo, hi = host_x.min(axis=1).astype(np.float64), host_x.max(axis=1).astype(np.float64)
+        else:
+            lo, hi = self.garment_bounds(state)
         extent = (hi - lo).max(axis=0)
         pad = 2 * (self.margin_cells + 2) + 2 * math.ceil(expected_growth / self.dx)
         need = np.ceil(extent / self.dx).astype(int) + pad
         if any(n > d for n, d in zip(need, self.dims)):
             grow = np.maximum(need, np.ceil(np.asarray(self.dims) * self.config.growth_factor).astype(int))
+            if self.n_nodes == 0 and self.config.first_box_headroom > 1.0:
+                need = np.ceil(need * self.config.first_box_headroom).astype(int)
+                grow = need
             self._allocate(tuple(int(g) if d < n else int(d) for g, n, d in zip(grow, need, self.dims)))
         self.recenter(state, measure=False)
 
@@ -456,26 +501,19 @@ class MPMSolver:
             )
         # CUDA: merged samples launch over the whole set (count on the device), so a captured graph
         # survives the per-frame change of active samples; CPU: only the active ones
-        width = (control.sample_capacity if (self._cuda and control.sample_capacity) else control.n_samples) if merged else 0
+        width = self._merged_width(control)
         n_sample_slots = m.n_instances * width
         slots = n_sample_slots + m.n_instances * m.n_att
         if slots == 0:
             return
         none_i = self._no_index
-        prepared = merged and self.config.prepared_samples
+        prepared = merged and (self.config.prepared_samples or self.config.overlap_prepare)
         if prepared:
-            if self._sample_values is None or len(self._sample_values[0]) != width:
-                self._sample_values = (wp.zeros(width, dtype=wp.vec3, device=dev), wp.zeros(width, dtype=wp.vec4, device=dev),
-                                       wp.zeros(width, dtype=wp.vec3, device=dev))
-            wp.launch(
-                col.prepare_samples,
-                dim=width,
-                inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
-                        control.n_active, m.body_faces, control.body_x, control.body_v],
-                outputs=list(self._sample_values),
-                device=dev,
-                **self._particle_launch,
-            )
+            if self._prepare_pending:  # prepared on the second stream (prepare_next_splat)
+                wp.get_stream(dev).wait_stream(self._prepare_stream)
+                self._prepare_pending = False
+            else:
+                self._launch_prepare(control, width)
         sample_p, sample_vk, sample_n = self._sample_values if prepared else (self._no_body_x, self._no_vec4, self._no_body_x)
         wp.launch(
             col.splat_body,
@@ -490,6 +528,44 @@ class MPMSolver:
             device=dev,
         )
 
+    def _merged_width(self, control: Control) -> int:
+        """Merged sample slots an instance that the splat launches over (0: no merged samples)."""
+        if control.group_start is None or not (control.n_samples or (self._cuda and control.sample_capacity)):
+            return 0
+        return control.sample_capacity if (self._cuda and control.sample_capacity) else control.n_samples
+
+    def _ensure_sample_values(self, width: int):
+        if self._sample_values is None or len(self._sample_values[0]) != width:
+            dev = self.device
+            self._sample_values = (wp.zeros(width, dtype=wp.vec3, device=dev), wp.zeros(width, dtype=wp.vec4, device=dev),
+                                   wp.zeros(width, dtype=wp.vec3, device=dev))
+
+    def _launch_prepare(self, control: Control, width: int, stream=None):
+        self._ensure_sample_values(width)
+        wp.launch(
+            col.prepare_samples,
+            dim=width,
+            inputs=[control.sample_face, control.sample_bary, control.group_start, control.group_faces, control.active,
+                    control.n_active, self.model.body_faces, control.body_x, control.body_v],
+            outputs=list(self._sample_values),
+            device=self.device,
+            stream=stream,
+            **self._particle_launch,
+        )
+
+    def prepare_next_splat(self, control: Control | None):
+        """overlap_prepare: prepare the next splat's samples on the second stream, after everything
+        issued so far on this one (the node pass that moved the body to where that splat reads it).
+        The next splat_body waits for it; the work in between runs beside it."""
+        if self._prepare_stream is None or control is None:
+            return
+        width = self._merged_width(control)
+        if width == 0:
+            return
+        self._prepare_stream.wait_stream(wp.get_stream(self.device))
+        self._launch_prepare(control, width, stream=self._prepare_stream)
+        self._prepare_pending = True
+
     def transfer_g2p(self, state_in: State, state_out: State, control: Control | None, dt: float):
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
@@ -498,11 +574,14 @@ class MPMSolver:
         body_x = control.body_x if follow else self._no_body_x
         body_v = control.body_v if follow else self._no_body_x
         fused = bool(self.config.fused_stress)
+
+        def launch_options(lanes):
+            # lanes > 1: a particle's threads are consecutive, so in blocks of a multiple of 32
+            # threads its group lies in one hardware warp; 128 rather than 32, which would cap a
+            # multiprocessor at half its threads (32 blocks at most)
+            return {"block_dim": 128} if lanes > 1 else self._particle_launch
+
         lanes = self.gather_block
-        # lanes = 32: a particle's 32 consecutive threads are one hardware warp in any block of a
-        # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
-        # its threads (32 blocks at most)
-        block = {"block_dim": 128} if lanes > 1 else self._particle_launch
         wp.launch(
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),
@@ -510,9 +589,10 @@ class MPMSolver:
                     int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused)],
             outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force],
             device=dev,
-            **block,
+            **launch_options(lanes),
         )
         if m.n_tris:
+            lanes = self.element_gather_block
             wp.launch(
                 k.update_elements,
                 dim=(m.n_instances * m.n_tris, lanes),
@@ -523,22 +603,25 @@ class MPMSolver:
                 ],
                 outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
-                **block,
+                **launch_options(lanes),
             )
         self._stress_of = state_out if fused else None
 
-    def step(self, state_in: State, state_out: State, control: Control | None, dt: float):
+    def step(self, state_in: State, state_out: State, control: Control | None, dt: float, prepare_next: bool = False):
         """One substep: state_in -> state_out, and the control's body from t to t + dt (its
         positions move by dt * body_v). The grid must have been placed (fit_grid). With
         config.fused_stress the element forces of state_out are computed here too and reused by
         the next step if it starts from state_out: a caller that edits a State's arrays in place
-        between steps must set solver._stress_of = None."""
+        between steps must set solver._stress_of = None. prepare_next (run_substeps, inside a
+        captured chunk): start the next substep's sample preparation beside this one's G2P."""
         if self.n_nodes == 0:
             self.fit_grid(state_in)
         elif self.substeps_since_recenter >= self.recenter_every:
             self.recenter(state_in)
         self.transfer_p2g(state_in, dt)
         self.grid_update(state_in, control, dt)
+        if prepare_next:
+            self.prepare_next_splat(control)
         self.transfer_g2p(state_in, state_out, control, dt)
         self.substeps_since_recenter += 1
 
@@ -573,12 +656,18 @@ class MPMSolver:
                None if control is None else (control.body_x.ptr, control.sample_face.ptr,
                                              control.sample_capacity or control.n_samples,
                                              None if control.group_start is None else control.group_start.ptr))
+        overlap = self._prepare_stream is not None and control is not None and self._merged_width(control) > 0
+        if overlap:  # allocated outside the capture
+            self._ensure_sample_values(self._merged_width(control))
+            key = (*key, self._sample_values[0].ptr)
         graph = self._graphs.get(key)
         if graph is None:
             with wp.ScopedCapture(device=self.device) as cap:
                 a, b = s0, s1
-                for _ in range(k):
-                    self.step(a, b, control, dt)
+                if overlap:
+                    self.prepare_next_splat(control)  # the first splat's, beside the re-centring and P2G
+                for i in range(k):
+                    self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k)
                     a, b = b, a
             graph = cap.graph
             if len(self._graphs) >= MAX_CACHED_GRAPHS:  # an odd k alternates two keys (parity, buffers)

@@ -25,14 +25,18 @@ def test_cuda_matches_cpu():
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(gather_block=32), dict(fused_stress=False), dict(prepared_samples=True),
+@pytest.mark.parametrize("option", [dict(gather_block=32), dict(gather_block=4), dict(gather_block=8, element_gather_block=1),
+                                    dict(gather_block=1, element_gather_block=4), dict(fused_stress=False),
+                                    dict(prepared_samples=True, overlap_prepare=False), dict(overlap_prepare=False),
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
-                                    dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1)])
+                                    dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
+                                    dict(first_box_headroom=1.0)])
 def test_cuda_fast_paths_keep_the_motion(option):
-    """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in
-    the gathers, a separate element-stress launch, prepared collider samples, the node pass over
-    every box node or every flagged block, Warp's default block size, the Morton renumbering,
-    host grid checks inside a frame, the CPU's growth factor) move the cloth as the CUDA
+    """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp, 4 or 8 threads a
+    particle in the gathers, a separate element-stress launch, collider samples prepared in line
+    or summed per lane instead of on a second stream, the node pass over every box node or every
+    flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
+    frame, the CPU's growth factor, a first box without headroom) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
@@ -46,11 +50,12 @@ def test_cuda_fast_paths_keep_the_motion(option):
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False)])
+@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False), dict(overlap_prepare=False)])
 def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
     """A chunk of an odd number of substeps ends on the other flag/list parity (and, with
     fused_stress, the CUDA default, on the other state): replayed graphs must pick up where the last one left off,
-    as plain launches do."""
+    as plain launches do. The default graphs prepare the collider samples on a second stream
+    (overlap_prepare), the plain launches in line."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     args = (v, f, None, sf, static_frames(sv, 4), 25.0, CLOTH, 0.025, 21)

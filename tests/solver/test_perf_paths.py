@@ -108,6 +108,28 @@ def test_an_outgrown_grid_grows_by_the_growth_factor(factor):
     assert np.all(after == np.maximum(need, np.ceil(before * factor).astype(int)))
 
 
+def test_first_box_headroom_widens_only_the_first_box():
+    """first_box_headroom h: the first allocation is ceil(h x need) an axis; a later fit that
+    still fits keeps it; and the wider box moves the cloth as the tight one does (the grid
+    follows the garment: only where its nodes lie changes, so float rounding)."""
+    v, f = sheet(6, 6, 0.2, 0.2, 0.0)
+    model = build_model(v, f, [CLOTH])
+    dims = {}
+    for h in (1.0, 1.6):
+        solver = MPMSolver(model, 0.02, SolverConfig(margin_cells=2, first_box_headroom=h))
+        state = initial_state(model, v)
+        solver.fit_grid(state)
+        dims[h] = np.asarray(solver.dims)
+        solver.fit_grid(state, expected_growth=0.02)
+        assert np.all(np.asarray(solver.dims) == dims[h]) == (h > 1.0)
+    assert np.all(dims[1.6] == np.ceil(dims[1.0] * 1.6).astype(int))
+    tight = _drop(SolverConfig(first_box_headroom=1.0), n_frames=4)
+    wide = _drop(SolverConfig(first_box_headroom=1.6), n_frames=4)
+    assert wide.timing["grid_nodes_per_instance"] > 1.5 * tight.timing["grid_nodes_per_instance"]  # the tight box, after its growths
+    assert np.abs(tight.positions[:, -1] - tight.positions[:, 0]).max() > 0.01
+    np.testing.assert_allclose(tight.positions, wide.positions, atol=1e-5)
+
+
 def test_tight_cpu_box_equals_wide_box():
     """CPU defaults (margin 3, re-centre every 2 substeps) change the box, not the result."""
     tight = _drop(None)
@@ -336,7 +358,8 @@ def test_prepared_samples_give_the_same_motion():
     np.testing.assert_array_equal(a.positions, b.positions)
 
 
-@pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(stencil_lanes=0),
+@pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(gather_block=3),
+                                    dict(element_gather_block=4), dict(stencil_lanes=0),
                                     dict(splat_lanes=28), dict(growth_factor=1.0)])
 def test_launch_shape_settings_are_checked(option):
     """A launch shape the device cannot run is refused with the setting's name (gather_block=32
