@@ -57,6 +57,9 @@ def frame_stats(r, warmup):
         "sim_ms_per_frame": round(1e3 * float(fs.mean()), 3),
         "substep_loop_ms_per_frame": round(1e3 * float(ss.mean()), 3),
         "host_ms_per_frame": round(1e3 * float((fs - ss).mean()), 3),
+        # where the host part goes (simulate_garment's HOST_PARTS; the rest is bookkeeping)
+        "host_parts_ms_per_frame": {name: round(1e3 * float(np.mean(t[warmup:])), 3)
+                                    for name, t in r.timing.get("host_parts_s", {}).items()},
         "frame_ms_all": [round(1e3 * x, 2) for x in r.timing["frame_s"]],
         "substeps": r.substeps.tolist(),
         "grid_dims": r.timing["grid_dims"],
@@ -210,11 +213,11 @@ def main():
     # the CUDA defaults since 2026-12-21 (fused_stress, check_every 0, block_list with
     # growth_factor 1.3) each turned off, then the opt-ins (measured no better on an H100 on
     # 2026-12-21, bench/GPU_NOTES.md)
-    # and the levers of 2026-12-22 (overlap_prepare, first_box_headroom: CUDA defaults; gather_block
-    # 4 and 8: opt-in; a longer re-centring period), with fused_stress=1 (= the default) as a
-    # control of the noise between runs
-    ap.add_argument("--variants", default="fused_stress=1;overlap_prepare=0;gather_block=4;gather_block=8;"
-                    "gather_block=4,element_gather_block=1;gather_block=8,element_gather_block=1;margin_cells=20,recenter_every=20;"
+    # and the levers of 2026-12-21 night (overlap_prepare, element_gather_in_g2p: on by default;
+    # longer re-centring periods; the splat's lanes now that it reads prepared samples), with
+    # fused_stress=1 (= the default) as a control of the noise between runs
+    ap.add_argument("--variants", default="fused_stress=1;overlap_prepare=0;element_gather_in_g2p=0;recenter_every=40;"
+                    "recenter_every=100;recenter_every=400;splat_lanes=27;splat_lanes=3;"
                     "fused_stress=0;check_every=50;block_list=0,growth_factor=1.1",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     ap.add_argument("--config", default="",

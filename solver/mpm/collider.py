@@ -454,23 +454,19 @@ def splat_prepared_sample(
     if a >= n_active[0]:
         return
     local = (sample_p[a] - origin[b]) / dx
+    # read with the point, not after a mass test: one memory latency fewer before the atomics
+    # (the lanes of a sample read the same 28 bytes, from cache after the first)
+    vk = sample_vk[a]
+    mult = vk[3]
+    vel = xyz(vk)
+    nrm = sample_n[a]
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    loaded = int(0)
-    mult = float(0.0)
-    nrm = wp.vec3(0.0)
-    vel = wp.vec3(0.0)
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
         # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
         if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
-            if loaded == 0:
-                vk = sample_vk[a]
-                mult = vk[3]
-                vel = xyz(vk)
-                nrm = sample_n[a]
-                loaded = 1
             if mult > 0.0:
                 atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
                 atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))

@@ -88,18 +88,13 @@ def atomic_add_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
     ...
 
 
-# Sum over a group of `lanes` consecutive threads of a warp (lanes a power of two <= 32; a
-# butterfly of shuffles, so every thread of the group gets the total). The group's threads must
-# all call it: the gathers launch `lanes` threads a particle in blocks of a multiple of 32
-# threads, so a group never straddles two warps. CPU: the value.
-_LANE_SUM = """
+# Sum over the 32 threads of a warp (tree of shuffles; lane 0 gets the total). Every thread of
+# the warp must call it: the gathers launch one 32-thread block a particle. CPU: the value.
+_WARP_SUM = """
 #if defined(__CUDA_ARCH__)
     float r = value;
-    const unsigned group = (unsigned)lanes;
-    const unsigned first = (threadIdx.x & 31u) & ~(group - 1u);
-    const unsigned mask = group >= 32u ? 0xffffffffu : (((1u << group) - 1u) << first);
-    for (unsigned offset = group >> 1; offset > 0u; offset >>= 1)
-        r += __shfl_xor_sync(mask, r, offset, group);
+    for (int offset = 16; offset > 0; offset >>= 1)
+        r += __shfl_down_sync(0xffffffffu, r, offset);
     return r;
 #else
     return value;
@@ -107,9 +102,9 @@ _LANE_SUM = """
 """
 
 
-@wp.func_native(_LANE_SUM)
-def lane_sum(value: float, lanes: int) -> float:
-    """Sum of `value` over the calling thread's group of `lanes` threads."""
+@wp.func_native(_WARP_SUM)
+def warp_sum(value: float) -> float:
+    """Sum of `value` over the calling warp, in lane 0."""
     ...
 
 
@@ -494,8 +489,8 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx:
 def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: int, lanes: int, dims: wp.vec3i, dx: float):
     """(v, C, outside) of the particle at grid coordinate `local` on instance b's grid: the APIC
     gather over its 27 stencil nodes. lanes = 1: one thread, constant loops (Warp unrolls them).
-    lanes = 4, 8 or 32 (CUDA, SolverConfig.gather_block): thread `lane` reads nodes lane,
-    lane + lanes, ... and shuffles add the group's shares (lane_sum); every lane gets the sums."""
+    lanes = 32 (a 32-thread block a particle, CUDA): thread `lane` reads node `lane`, warp
+    shuffles add them up; the sums are valid in lane 0 only."""
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
@@ -509,24 +504,19 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
                 for k in range(3):
                     v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, c_scale, v, c, outside)
     else:
-        # a constant trip count (7 = 27 nodes over 4 lanes) so the reads unroll; a step past the
-        # stencil for every lane of the group is skipped, one past it for some lanes reads nothing
-        for i in range(7):
-            if i * lanes < 27:
-                q = lane + i * lanes
-                if q < 27:
-                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, q, dims, dx, c_scale, v, c, outside)
-        v = wp.vec3(lane_sum(v[0], lanes), lane_sum(v[1], lanes), lane_sum(v[2], lanes))
+        if lane < 27:
+            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, dx, c_scale, v, c, outside)
+        v = wp.vec3(warp_sum(v[0]), warp_sum(v[1]), warp_sum(v[2]))
         for r in range(3):
-            c[r, 0] = lane_sum(c[r, 0], lanes)
-            c[r, 1] = lane_sum(c[r, 1], lanes)
-            c[r, 2] = lane_sum(c[r, 2], lanes)
-        outside = int(lane_sum(float(outside), lanes))
+            c[r, 0] = warp_sum(c[r, 0])
+            c[r, 1] = warp_sum(c[r, 1])
+            c[r, 2] = warp_sum(c[r, 2])
+        outside = int(warp_sum(float(outside)))
     return v, c, outside
 
 
 @wp.kernel
-def g2p_vertices(
+def g2p_particles(
     x: wp.array(dtype=wp.vec3),
     v_old: wp.array(dtype=wp.vec3),
     grid_v: wp.array(dtype=wp.vec3),
@@ -546,21 +536,39 @@ def g2p_vertices(
     body_v: wp.array(dtype=wp.vec3),
     lanes: int,
     clear_force: int,
+    n_vertex_slots: int,
+    n_tris: int,
+    elem_x: wp.array(dtype=wp.vec3),
+    d3: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
     affine_out: wp.array(dtype=wp.mat33),
     fault: wp.array(dtype=int),
     vertex_force: wp.array(dtype=wp.vec4),
+    d3_out: wp.array(dtype=wp.vec3),
 ):
-    """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead).
-    With follow_body, attached vertices (vertex_att >= 0) then ride their body triangle: grid C,
-    body position and velocity. body_x is the body at the end of the substep (update_nodes
-    advanced it). With clear_force, vertex_force is zeroed for update_elements to fill.
+    """Slots below n_vertex_slots (B*V) are vertices: APIC G2P; a non-finite or over-CFL result
+    is never written (fault bit set instead). With follow_body, attached vertices (vertex_att
+    >= 0) then ride their body triangle: grid C, body position and velocity. body_x is the body
+    at the end of the substep (update_nodes advanced it). With clear_force, vertex_force is
+    zeroed for update_elements to fill.
 
-    Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 4, 8 or 32 (CUDA,
-    blocks of a multiple of 32 threads) share the 27 stencil reads (apic_gather), and lane 0
-    writes the vertex."""
+    The other slots (B*T, launched only with SolverConfig.element_gather_in_g2p) are the element
+    particles' own gather: d3_out = (I + dt grad v) d3 at the element's centroid, which
+    update_elements then maps back. Their gather needs only the grid, so it runs beside the
+    vertices' instead of after them (the element update needs the vertices' new positions).
+
+    Launch dim (particles, lanes): lanes = 1 is a thread a particle; lanes = 32 (CUDA, launched
+    with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
+    writes the particle."""
     p, lane = wp.tid()
+    if p >= n_vertex_slots:
+        e = p - n_vertex_slots
+        be = e // n_tris
+        _ve, grad_v, _outside = apic_gather(grid_v, be, (elem_x[e] - origin[be]) / dx, lane, lanes, dims, dx)
+        if lane == 0:
+            d3_out[e] = d3[e] + dt * (grad_v * d3[e])
+        return
     b = p // n_verts
     v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
     if lane != 0:
@@ -617,6 +625,7 @@ def update_elements(
     lam: wp.array(dtype=float),
     carry_momentum: int,
     stress_next: int,
+    predicted: int,
     elem_x_out: wp.array(dtype=wp.vec3),
     elem_v_out: wp.array(dtype=wp.vec3),
     d3_out: wp.array(dtype=wp.vec3),
@@ -625,18 +634,24 @@ def update_elements(
     elem_grad: wp.array(dtype=wp.mat33),
 ):
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
-    With stress_next, then element_forces of the new state (g2p_vertices zeroed vertex_force).
-    Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
+    With stress_next, then element_forces of the new state (g2p_particles zeroed vertex_force).
+    With predicted, g2p_particles has already gathered (I + dt grad v) d3 into d3_out (read here
+    before it is overwritten); else this launch gathers it (lanes threads an element, lane 0
+    writes, as in g2p_particles)."""
     e, lane = wp.tid()
     b = e // n_tris
-    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
+    d = wp.vec3(0.0)
+    if predicted != 0:
+        d = d3_out[e]
+    else:
+        _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
+        d = d3[e] + dt * (grad_v * d3[e])
     if lane != 0:
         return
     f = faces[e - b * n_tris]
     i0 = b * n_verts + f[0]
     i1 = b * n_verts + f[1]
     i2 = b * n_verts + f[2]
-    d = d3[e] + dt * (grad_v * d3[e])
     elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
     elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
     if isotropic[e] == 0:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -96,6 +97,10 @@ class BodyDepthProbe:
         else:
             self.mesh.refit()
 
+
+# the steps of a frame's host part that simulate_garment times (timing["host_parts_s"]; the rest
+# of host_s is the bookkeeping between them)
+HOST_PARTS = ("frame_start_copy", "fit_grid", "body_frame", "select", "checks_and_read", "record")
 
 # After the start-up push-out, edges stretched beyond this (a vertex pushed to another side of
 # the body than its neighbours) are shortened back towards their rest length, a few rounds.
@@ -372,6 +377,14 @@ def simulate_garment(
     fd = FrameDevice(model, frames, device, probe, check_depth, attached, judged_edges, judged_rest)
     cuda = fd.cuda
     host_s = np.zeros(max(n_frames - 1, 0))
+    # the host part of each frame by step (seconds; where host_s goes: timing["host_parts_s"])
+    host_parts = {name: np.zeros(max(n_frames - 1, 0)) for name in HOST_PARTS}
+
+    @contextlib.contextmanager
+    def host_part(name, n):
+        t = time.perf_counter()
+        yield
+        host_parts[name][n] += time.perf_counter() - t
 
     def record(n, st, x_np):
         """Success checks of frame n from the device-reduced numbers (st: FrameDevice.checks_and_read)."""
@@ -414,7 +427,8 @@ def simulate_garment(
         t0 = time.perf_counter()
         c0 = time.thread_time()
         if frame_start is not None:
-            frame_start.assign(s0)
+            with host_part("frame_start_copy", n):
+                frame_start.assign(s0)
         x_start, v_start = x_np, v_np
         extra_growth = 0.0
         for attempt in range(MAX_FRAME_RETRIES + 1):
@@ -434,15 +448,17 @@ def simulate_garment(
             else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
                 expected_growth = spread_speed(v_np, near_body) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
             reallocations = solver.grid_reallocations
-            solver.fit_grid(s0, expected_growth=expected_growth, host_x=x_np)
+            with host_part("fit_grid", n):
+                solver.fit_grid(s0, expected_growth=expected_growth, host_x=x_np)
             if attempt and solver.grid_reallocations == reallocations:
                 solver.grow_grid(s0)  # the padding already held that much: the edge came from elsewhere
             # Body faces that can reach any instance's grid during this frame (device: the grid box
             # from the origins, the face cull, the body's collider inputs and top speeds).
             reach = v_garment * frame_dt + 2.0 * dx
             top = (np.asarray(solver.dims) - 1) * solver.dx
-            travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
-                                                            probe.points if fd.do_depth else None)
+            with host_part("body_frame", n):
+                travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
+                                                                probe.points if fd.do_depth else None)
             # samples are laid at the frame's start: keep those the body can carry into the box
             travel = math.sqrt(travel2) * frame_dt
             v_body = math.sqrt(v_body2)
@@ -456,8 +472,9 @@ def simulate_garment(
                 # compacted on the device (frame_device.FrameDevice.select)
                 xs = x_np.reshape(-1, 3)
                 x_lo, x_hi = (xs.min(axis=0), xs.max(axis=0)) if xs.size else (np.zeros(3), np.zeros(3))
-                fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
-                          bool(cfg.cull_samples and xs.size), control)
+                with host_part("select", n):
+                    fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
+                              bool(cfg.cull_samples and xs.size), control)
                 # CUDA: the splat is launched over the whole set (count on the device, read with the
                 # frame's results); CPU: over the active ones (a read here costs nothing)
                 control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
@@ -490,7 +507,8 @@ def simulate_garment(
             substep_s[n] += time.perf_counter() - ts  # the substep loop alone, every attempt (device-synchronised)
             substep_cpu_s[n] += time.thread_time() - tsc
             # checks on the device, then one read-back: garment state, check numbers, faults, counts
-            st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
+            with host_part("checks_and_read", n):
+                st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
             x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
             if not rerun_on_edge or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
                 break
@@ -499,7 +517,8 @@ def simulate_garment(
         if samples is not None:
             n_samples_raw[n] = st["n_box"]
             n_samples_used[n] = st["n_active"]
-        record(n + 1, st, x_np)
+        with host_part("record", n):
+            record(n + 1, st, x_np)
         frame_s[n] = time.perf_counter() - t0  # the whole frame, checks included
         frame_cpu_s[n] = time.thread_time() - c0  # CPU time of this thread (Warp's CPU kernels run on it)
         host_s[n] = frame_s[n] - substep_s[n]
@@ -540,6 +559,7 @@ def simulate_garment(
         "graph_launches": solver.graph_launches,
         "collider_samples_laid_total": int(n_samples_raw.sum()),
         "frame_retries": frame_retries.tolist(),  # frames run again on a grown grid (check_every 0)
+        "host_parts_s": {name: t.tolist() for name, t in host_parts.items()},
     }
     d3 = s0.d3.numpy().reshape(b, model.n_tris, 3)
     return SimResult(pos, vel, ok, reasons, warns, stretch, depth, n_sub, timing, d3)

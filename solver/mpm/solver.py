@@ -14,7 +14,7 @@ from . import grid as gr
 from . import kernels as k
 from .model import Control, Model, State
 
-# fault bits written by g2p_vertices
+# fault bits written by g2p_particles
 FAULT_NONFINITE = 1
 FAULT_CFL = 2
 FAULT_OUTSIDE_GRID = 4
@@ -26,9 +26,6 @@ LISTED_BLOCKS_IN_FLIGHT = 4096
 MAX_CACHED_GRAPHS = 4
 # threads an instance of the garment-bounds reduction on CUDA (a multiple of 32: warp shuffles)
 BOUNDS_THREADS = 1024
-# threads a particle in the gathers (SolverConfig.gather_block): powers of two that divide a warp
-# (a group of them shuffles within one warp) and leave at most 7 stencil nodes a thread
-GATHER_LANES = (1, 4, 8, 32)
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
@@ -93,10 +90,11 @@ class SolverConfig:
     # and warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against
     # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
-    # The element update's own count (None = gather_block): after its gather, lane 0 alone runs
-    # the element's return mapping and stress, so more lanes there leave more threads idle than
-    # in G2P, whose per-vertex work after the gather is short.
-    element_gather_block: int | None = None
+    # The element particles' grid gather (their velocity gradient, which updates d3) runs in the
+    # G2P launch beside the vertices' instead of in the element update: it needs only the grid,
+    # while the rest of the element update needs the vertices' new positions. The element update
+    # then reads the result (same values, one gather fewer after G2P on the critical path).
+    element_gather_in_g2p: bool = True
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -172,7 +170,6 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
-            element_gather_block=int(self.gather_block if self.element_gather_block is None else self.element_gather_block),
         )
 
 
@@ -198,13 +195,10 @@ class MPMSolver:
         if not self.config.growth_factor > 1.0:
             raise ValueError(f"growth_factor must be > 1, got {self.config.growth_factor}")
         self.gather_block = int(self.config.gather_block)
-        self.element_gather_block = int(self.config.element_gather_block)
-        for name, lanes in (("gather_block", self.gather_block), ("element_gather_block", self.element_gather_block)):
-            if lanes not in GATHER_LANES:
-                raise ValueError(f"{name} must be one of {GATHER_LANES}, got {lanes}")
-            if lanes > 1 and not cuda:
-                raise ValueError(f"{name}={lanes} (threads sharing a particle's gather through warp shuffles) needs a CUDA "
-                                 f"device, not {self.device}")
+        if self.gather_block not in (1, 32):
+            raise ValueError(f"gather_block must be 1 or 32, got {self.gather_block}")
+        if self.gather_block == 32 and not cuda:
+            raise ValueError(f"gather_block=32 (a warp a particle) needs a CUDA device, not {self.device}")
         if not (32 <= self.config.particle_block <= 1024 and self.config.particle_block % 32 == 0):
             raise ValueError(f"particle_block must be a multiple of 32 in 32..1024, got {self.config.particle_block}")
         # launch options of the thread-a-particle kernels (CUDA only; the CPU runs threads in turn)
@@ -574,36 +568,35 @@ class MPMSolver:
         body_x = control.body_x if follow else self._no_body_x
         body_v = control.body_v if follow else self._no_body_x
         fused = bool(self.config.fused_stress)
-
-        def launch_options(lanes):
-            # lanes > 1: a particle's threads are consecutive, so in blocks of a multiple of 32
-            # threads its group lies in one hardware warp; 128 rather than 32, which would cap a
-            # multiprocessor at half its threads (32 blocks at most)
-            return {"block_dim": 128} if lanes > 1 else self._particle_launch
-
         lanes = self.gather_block
+        # lanes = 32: a particle's 32 consecutive threads are one hardware warp in any block of a
+        # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
+        # its threads (32 blocks at most)
+        block = {"block_dim": 128} if lanes > 1 else self._particle_launch
+        n_vertex_slots = m.n_instances * m.n_verts
+        predicted = bool(m.n_tris and self.config.element_gather_in_g2p)
         wp.launch(
-            k.g2p_vertices,
-            dim=(m.n_instances * m.n_verts, lanes),
+            k.g2p_particles,
+            dim=(n_vertex_slots + (m.n_instances * m.n_tris if predicted else 0), lanes),
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
-                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused)],
-            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force],
+                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused),
+                    n_vertex_slots, max(m.n_tris, 1), state_in.elem_x, state_in.d3],
+            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force, state_out.d3],
             device=dev,
-            **launch_options(lanes),
+            **block,
         )
         if m.n_tris:
-            lanes = self.element_gather_block
             wp.launch(
                 k.update_elements,
                 dim=(m.n_instances * m.n_tris, lanes),
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
                     self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
-                    int(self.config.element_momentum), int(fused),
+                    int(self.config.element_momentum), int(fused), int(predicted),
                 ],
                 outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
-                **launch_options(lanes),
+                **block,
             )
         self._stress_of = state_out if fused else None
 
