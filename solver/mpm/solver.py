@@ -19,9 +19,6 @@ FAULT_NONFINITE = 1
 FAULT_CFL = 2
 FAULT_OUTSIDE_GRID = 4
 
-# block_list: the node pass runs this many node blocks' threads at once (a loop takes the rest):
-# about one wave of an H100 at 64 threads a block
-LISTED_BLOCKS_IN_FLIGHT = 4096
 # captured substep chunks kept per solver (run_substeps): a frame's chunk, and the shorter last one
 MAX_CACHED_GRAPHS = 4
 # threads an instance of the garment-bounds reduction on CUDA (a multiple of 32: warp shuffles)
@@ -106,6 +103,9 @@ class SolverConfig:
     # interleaved in one call: 28.5 -> 27.9 ms a frame, median of 3; alone it measured no gain,
     # 33.8 -> 34.0; bench/GPU_NOTES.md 2026-12-21), CPU off (no node_blocks there).
     block_list: bool | None = None
+    # block_list: the node pass runs this many node blocks' threads at once (a loop takes the
+    # rest): 4096 x 64 threads is about one wave of an H100; the bench dress lists 2-3 thousand
+    listed_blocks_in_flight: int = 4096
     # Each axis of the first grid box is this factor larger than the garment needs (later growths
     # get growth_factor): each growth is a new allocation and so a new graph capture, host time
     # in the middle of a frame (the bench dress grew its box at frames 1 and 6 of 8 with 1.0,
@@ -192,6 +192,8 @@ class MPMSolver:
         self.splat_lanes = self.config.splat_lanes
         if not 1 <= self.splat_lanes <= 27:
             raise ValueError(f"splat_lanes must be in 1..27, got {self.splat_lanes}")
+        if self.config.listed_blocks_in_flight < 1:
+            raise ValueError(f"listed_blocks_in_flight must be >= 1, got {self.config.listed_blocks_in_flight}")
         if not self.config.growth_factor > 1.0:
             raise ValueError(f"growth_factor must be > 1, got {self.config.growth_factor}")
         self.gather_block = int(self.config.gather_block)
@@ -458,7 +460,7 @@ class MPMSolver:
         listed = len(block_list) > 0
         stale = self.block_flags[(1 - p) % len(self.block_flags)]
         if listed:
-            mode, threads = 2, min(self.n_blocks, LISTED_BLOCKS_IN_FLIGHT) * gr.BLOCK ** 3
+            mode, threads = 2, min(self.n_blocks, self.config.listed_blocks_in_flight) * gr.BLOCK ** 3
         elif self.node_blocks:
             mode, threads = 1, self.n_blocks * gr.BLOCK ** 3
         else:
