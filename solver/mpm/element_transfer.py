@@ -4,8 +4,7 @@ optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.eleme
 
 import warp as wp
 
-from .kernels import (APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, scatter_element_values, stencil_base,
-                      stencil_node, xyz, xyzw)
+from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyz, xyzw
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -15,6 +14,12 @@ wp.set_module_options({"enable_backward": False})
 def vertex_node_momentum(w: float, m: float, vp: wp.vec3, cp: wp.mat33, dpos: wp.vec3, impulse: wp.vec3) -> wp.vec3:
     """A vertex's APIC momentum and in-plane impulse at a stencil node (weight w, offset dpos)."""
     return w * (m * (vp + cp * dpos) + impulse)
+
+
+@wp.func
+def element_node_momentum(w: float, m: float, ve: wp.vec3, c: wp.mat33, dpos: wp.vec3, normal: wp.vec3, s: wp.vec3) -> wp.vec3:
+    """An element particle's APIC momentum and normal-column stress impulse at a stencil node."""
+    return (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s
 
 
 @wp.func
@@ -63,9 +68,17 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
         c = elem_grad[e]
         m = elem_mass[e]
         ve = elem_v[e]
+    local = (elem_x[e] - origin[b]) / dx
+    base = stencil_base(local)
+    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
+    wts = bspline_weights(fx)
     s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
-    scatter_element_values(b, lane, lanes, elem_x[e], m, ve, c, d3[e], s, origin, dims, block_dims, dx, grid_mv, block_flags,
-                           block_list, block_count)
+    normal = d3[e]
+    mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
+    for q in range(lane, 27, lanes):
+        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+        if n >= 0:
+            atomic_add_vec4(grid_mv, n, xyzw(element_node_momentum(w, m, ve, c, dpos, normal, s), w * m))
 
 
 @wp.kernel

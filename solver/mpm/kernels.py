@@ -301,7 +301,6 @@ def element_forces(
     kappa: wp.array(dtype=float),
     isotropic: wp.array(dtype=int),
     carry_momentum: int,
-    write: int,
     vertex_force: wp.array(dtype=wp.vec4),
     normal_stress: wp.array(dtype=wp.vec3),
     elem_grad: wp.array(dtype=wp.mat33),
@@ -309,8 +308,7 @@ def element_forces(
     """Element e (vertices i0, i1, i2 at x, normal column d): in-plane stress -> Lagrangian vertex
     forces (added to vertex_force); normal column -> element stress for the grid; with
     carry_momentum, the element's FEM velocity gradient for its APIC transfer (computed here once,
-    not by each thread that shares the element's scatter). Returns (normal stress, gradient);
-    with write = 0 (a thread that only shares the element's scatter) nothing is stored."""
+    not by each thread that shares the element's scatter)."""
     fh = element_frame(x[i0], x[i1], x[i2], d) * rest_inv[e]
     p = wp.mat33(0.0)
     if isotropic[e] != 0:
@@ -319,45 +317,14 @@ def element_forces(
         p = anisotropic_pk1(fh, mu[e], lam[e], gamma[e], kappa[e])
     # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
     g = volume[e] * p * wp.transpose(rest_inv[e])
-    ncol = col(g, 2)
-    grad = wp.mat33(0.0)
+    f1 = -col(g, 0)
+    f2 = -col(g, 1)
+    atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
+    atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
+    atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
+    normal_stress[e] = col(g, 2)
     if carry_momentum != 0:
-        grad = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
-    if write != 0:
-        f1 = -col(g, 0)
-        f2 = -col(g, 1)
-        atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
-        atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
-        atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
-        normal_stress[e] = ncol
-        if carry_momentum != 0:
-            elem_grad[e] = grad
-    return ncol, grad
-
-
-@wp.func
-def element_node_momentum(w: float, m: float, ve: wp.vec3, c: wp.mat33, dpos: wp.vec3, normal: wp.vec3, s: wp.vec3) -> wp.vec3:
-    """An element particle's APIC momentum and normal-column stress impulse at a stencil node."""
-    return (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s
-
-
-@wp.func
-def scatter_element_values(b: int, lane: int, lanes: int, ex: wp.vec3, m: float, ve: wp.vec3, c: wp.mat33, normal: wp.vec3,
-                           s: wp.vec3, origin: wp.array(dtype=wp.vec3), dims: wp.vec3i, block_dims: wp.vec3i, dx: float,
-                           grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int), block_list: wp.array(dtype=int),
-                           block_count: wp.array(dtype=int)):
-    """This lane's stencil nodes of an element particle of instance b at ex (mass m, velocity
-    ve, APIC gradient c, normal, s = its normal stress times -dt APIC_SCALE / dx^2): one float4
-    atomic a node; the node blocks written are flagged (element_transfer.p2g_particles)."""
-    local = (ex - origin[b]) / dx
-    base = stencil_base(local)
-    fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
-    wts = bspline_weights(fx)
-    mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
-    for q in range(lane, 27, lanes):
-        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
-        if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw(element_node_momentum(w, m, ve, c, dpos, normal, s), w * m))
+        elem_grad[e] = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
 
 
 @wp.kernel
@@ -386,7 +353,7 @@ def element_stress(
     b = e // n_tris
     f = faces[e - b * n_tris]
     element_forces(e, b * n_verts + f[0], b * n_verts + f[1], b * n_verts + f[2], x, v, d3[e], rest_inv, volume, mu, lam, gamma,
-                   kappa, isotropic, carry_momentum, 1, vertex_force, normal_stress, elem_grad)
+                   kappa, isotropic, carry_momentum, vertex_force, normal_stress, elem_grad)
 
 
 @wp.kernel
@@ -578,7 +545,7 @@ def g2p_particles(
     affine_out: wp.array(dtype=wp.mat33),
     fault: wp.array(dtype=int),
     vertex_force: wp.array(dtype=wp.vec4),
-    d3_predicted: wp.array(dtype=wp.vec3),
+    d3_out: wp.array(dtype=wp.vec3),
 ):
     """Slots below n_vertex_slots (B*V) are vertices: APIC G2P; a non-finite or over-CFL result
     is never written (fault bit set instead). With follow_body, attached vertices (vertex_att
@@ -587,7 +554,7 @@ def g2p_particles(
     zeroed for update_elements to fill.
 
     The other slots (B*T, launched only with SolverConfig.element_gather_in_g2p) are the element
-    particles' own gather: d3_predicted = (I + dt grad v) d3 at the element's centroid, which
+    particles' own gather: d3_out = (I + dt grad v) d3 at the element's centroid, which
     update_elements then maps back. Their gather needs only the grid, so it runs beside the
     vertices' instead of after them (the element update needs the vertices' new positions).
 
@@ -600,7 +567,7 @@ def g2p_particles(
         be = e // n_tris
         _ve, grad_v, _outside = apic_gather(grid_v, be, (elem_x[e] - origin[be]) / dx, lane, lanes, dims, dx)
         if lane == 0:
-            d3_predicted[e] = d3[e] + dt * (grad_v * d3[e])
+            d3_out[e] = d3[e] + dt * (grad_v * d3[e])
         return
     b = p // n_verts
     v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
@@ -658,50 +625,35 @@ def update_elements(
     lam: wp.array(dtype=float),
     carry_momentum: int,
     stress_next: int,
-    d3_predicted: wp.array(dtype=wp.vec3),
-    scatter_next: int,
-    elem_mass: wp.array(dtype=float),
-    block_dims: wp.vec3i,
+    predicted: int,
     elem_x_out: wp.array(dtype=wp.vec3),
     elem_v_out: wp.array(dtype=wp.vec3),
     d3_out: wp.array(dtype=wp.vec3),
     vertex_force: wp.array(dtype=wp.vec4),
     normal_stress: wp.array(dtype=wp.vec3),
     elem_grad: wp.array(dtype=wp.mat33),
-    grid_mv: wp.array(dtype=wp.vec4),
-    block_flags: wp.array(dtype=int),
-    block_list: wp.array(dtype=int),
-    block_count: wp.array(dtype=int),
 ):
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
     With stress_next, then element_forces of the new state (g2p_particles zeroed vertex_force).
-
-    d3_predicted non-empty: g2p_particles has already gathered (I + dt grad v) d3 there, and the
-    `lanes` threads of an element (launch dim (elements, lanes)) all run the element's update,
-    thread 0 alone storing it; with scatter_next (and stress_next) they then share the next
-    substep's P2G of the element (its 27 nodes, as element_transfer.p2g_particles would do it on
-    the grid the node pass just cleared): that P2G then scatters only the vertices. Else this
-    launch gathers grad v itself, lanes = SolverConfig.gather_block (lane 0 writes)."""
+    With predicted, g2p_particles has already gathered (I + dt grad v) d3 into d3_out (read here
+    before it is overwritten); else this launch gathers it (lanes threads an element, lane 0
+    writes, as in g2p_particles)."""
     e, lane = wp.tid()
     b = e // n_tris
     d = wp.vec3(0.0)
-    if d3_predicted.shape[0] > 0:
-        d = d3_predicted[e]
+    if predicted != 0:
+        d = d3_out[e]
     else:
         _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
         d = d3[e] + dt * (grad_v * d3[e])
-        if lane != 0:
-            return
-    writer = int(lane == 0)
+    if lane != 0:
+        return
     f = faces[e - b * n_tris]
     i0 = b * n_verts + f[0]
     i1 = b * n_verts + f[1]
     i2 = b * n_verts + f[2]
-    ex = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
-    ve = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
-    if writer != 0:
-        elem_x_out[e] = ex
-        elem_v_out[e] = ve
+    elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
+    elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
     if isotropic[e] == 0:
         fh = element_frame(x_new[i0], x_new[i1], x_new[i2], d) * rest_inv[e]
         q = gram_schmidt_q(fh)
@@ -725,23 +677,11 @@ def update_elements(
         d = q * wp.vec3(r13, r23, r33)
     if not wp.isfinite(d[0] + d[1] + d[2]):
         d = d3[e]
-    if writer != 0:
-        d3_out[e] = d
+    d3_out[e] = d
     if stress_next != 0:
         # the next substep's element stress, from this element's new state (one launch less)
-        ncol, grad = element_forces(e, i0, i1, i2, x_new, v_new, d, rest_inv, volume, mu, lam, gamma, kappa, isotropic,
-                                    carry_momentum, writer, vertex_force, normal_stress, elem_grad)
-        if scatter_next != 0:
-            m = float(0.0)
-            vm = wp.vec3(0.0)
-            c = wp.mat33(0.0)
-            if carry_momentum != 0:
-                m = elem_mass[e]
-                vm = ve
-                c = grad
-            stress_impulse = ncol * (-dt * APIC_SCALE / (dx * dx))
-            scatter_element_values(b, lane, lanes, ex, m, vm, c, d, stress_impulse, origin, dims, block_dims, dx, grid_mv, block_flags,
-                                   block_list, block_count)
+        element_forces(e, i0, i1, i2, x_new, v_new, d, rest_inv, volume, mu, lam, gamma, kappa, isotropic, carry_momentum,
+                       vertex_force, normal_stress, elem_grad)
 
 
 # --------------------------------------------------------------------------- grid placement

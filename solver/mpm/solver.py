@@ -92,14 +92,6 @@ class SolverConfig:
     # while the rest of the element update needs the vertices' new positions. The element update
     # then reads the result (same values, one gather fewer after G2P on the critical path).
     element_gather_in_g2p: bool = True
-    # With fused_stress and element_gather_in_g2p: the element update also does the element
-    # particles' part of the next substep's P2G (it has their new state in registers, and the
-    # node pass has just cleared the grid), `element_p2g_lanes` threads an element sharing the
-    # 27 nodes; that P2G then scatters only the vertices, whose forces need every element first.
-    # Not across a re-centring (the grid moves) nor past a run_substeps chunk. The sums are the
-    # same, added in another order. None = per device: off on both until measured.
-    element_p2g_in_update: bool | None = None
-    element_p2g_lanes: int = 3
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -178,8 +170,6 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
-            element_p2g_in_update=bool(pick(self.element_p2g_in_update, False, False)) and bool(pick(self.fused_stress, True, False))
-            and self.element_gather_in_g2p,
         )
 
 
@@ -202,8 +192,6 @@ class MPMSolver:
         self.splat_lanes = self.config.splat_lanes
         if not 1 <= self.splat_lanes <= 27:
             raise ValueError(f"splat_lanes must be in 1..27, got {self.splat_lanes}")
-        if not 1 <= self.config.element_p2g_lanes <= 27:
-            raise ValueError(f"element_p2g_lanes must be in 1..27, got {self.config.element_p2g_lanes}")
         if self.config.listed_blocks_in_flight < 1:
             raise ValueError(f"listed_blocks_in_flight must be >= 1, got {self.config.listed_blocks_in_flight}")
         if not self.config.growth_factor > 1.0:
@@ -234,9 +222,6 @@ class MPMSolver:
         self.vertex_force = wp.zeros(b * model.n_verts, dtype=wp.vec4, device=self.device)  # xyz force, w unused (vector atomics)
         self.normal_stress = wp.zeros(b * model.n_tris, dtype=wp.vec3, device=self.device)
         self.elem_grad = wp.zeros(b * model.n_tris, dtype=wp.mat33, device=self.device)  # FEM velocity gradient (element P2G)
-        # element_gather_in_g2p: each element's (I + dt grad v) d3, from G2P to the element update
-        self.d3_predicted = wp.zeros(b * model.n_tris if self.config.element_gather_in_g2p else 0, dtype=wp.vec3, device=self.device)
-        self._elements_scattered_for = None  # the State whose element particles the element update has already put on the grid
         self.dims = (0, 0, 0)
         self.n_nodes = 0
         self.grid_reallocations = 0
@@ -280,7 +265,6 @@ class MPMSolver:
         self._flag_parity = 0
         self.grid_reallocations += 1
         self._accumulators_clean = True  # wp.zeros; kept true by update_nodes (see grid.py)
-        self._elements_scattered_for = None
         self._graphs.clear()  # they hold the old grid's buffers
 
     def node_mass(self) -> np.ndarray:
@@ -352,7 +336,6 @@ class MPMSolver:
         """The caller put other values into `state` (a frame run again): forget the element
         forces kept for it (fused_stress) and any half-done substep's accumulators."""
         self._stress_of = None
-        self._elements_scattered_for = None
         self._accumulators_clean = False
         self._ensure_clean()
 
@@ -406,7 +389,6 @@ class MPMSolver:
         # substep's update_nodes (fused); a full clearing pass runs only when a P2G was not
         # followed by a grid update.
         if not self._accumulators_clean:
-            self._elements_scattered_for = None  # whatever the element update put there goes too
             wp.launch(
                 gr.clear_grid,
                 dim=len(self.grid_mv),
@@ -427,12 +409,7 @@ class MPMSolver:
         and the element particles (normal stress, momentum)."""
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
-        elements_done = self._elements_scattered_for is state  # element_p2g_in_update
-        self._elements_scattered_for = None
-        if elements_done:
-            self._accumulators_clean = False  # they hold the elements' share, on a grid the node pass cleared
-        else:
-            self._clear()
+        self._clear()
         carry = int(self.config.element_momentum)
         if not (self.config.fused_stress and self._stress_of is state):
             self.vertex_force.zero_()
@@ -443,8 +420,7 @@ class MPMSolver:
         inputs = [state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
                   self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
                   m.n_verts, max(m.n_tris, 1), n_vertex_slots]
-        n_slots = n_vertex_slots + (0 if elements_done else m.n_instances * m.n_tris)
-        wp.launch(et.p2g_particles, dim=n_slots * self.lanes, inputs=[*inputs, self.lanes],
+        wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
                   outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
 
     def _p2g_blocks(self):
@@ -586,10 +562,7 @@ class MPMSolver:
         self._launch_prepare(control, width, stream=self._prepare_stream)
         self._prepare_pending = True
 
-    def transfer_g2p(self, state_in: State, state_out: State, control: Control | None, dt: float, scatter_next: bool = False):
-        """G2P and the element update; with scatter_next (element_p2g_in_update, when the next
-        substep starts from state_out on this grid) the element update also puts the element
-        particles of state_out on the grid for the next P2G."""
+    def transfer_g2p(self, state_in: State, state_out: State, control: Control | None, dt: float):
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         v_max = self.dx / max(dt, 1e-30)  # beyond this a particle leaves its B-spline support
@@ -610,46 +583,32 @@ class MPMSolver:
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
                     int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused),
                     n_vertex_slots, max(m.n_tris, 1), state_in.elem_x, state_in.d3],
-            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force, self.d3_predicted],
+            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force, state_out.d3],
             device=dev,
             **block,
         )
         if m.n_tris:
-            scatter = bool(scatter_next and predicted and fused and self.config.element_p2g_in_update)
-            # predicted: every lane of an element runs its update (thread 0 stores it), so the
-            # lanes are the scatter's (element_p2g_lanes) or one; else the gather's
-            e_lanes = (self.config.element_p2g_lanes if scatter else 1) if predicted else lanes
-            e_block = self._particle_launch if e_lanes == 1 else {"block_dim": 128}
             wp.launch(
                 k.update_elements,
-                dim=(m.n_instances * m.n_tris, e_lanes),
+                dim=(m.n_instances * m.n_tris, lanes),
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
-                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, e_lanes, m.elem_volume, m.mu, m.lam,
-                    int(self.config.element_momentum), int(fused), self.d3_predicted if predicted else self._no_body_x, int(scatter),
-                    m.elem_mass, wp.vec3i(*self.block_dims),
+                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
+                    int(self.config.element_momentum), int(fused), int(predicted),
                 ],
-                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad,
-                         self.grid_mv, *self._p2g_blocks()],
+                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
-                **e_block,
+                **block,
             )
-            if scatter:
-                self._elements_scattered_for = state_out
-                self._accumulators_clean = False
         self._stress_of = state_out if fused else None
 
-    def step(self, state_in: State, state_out: State, control: Control | None, dt: float, prepare_next: bool = False,
-             scatter_next: bool = False):
+    def step(self, state_in: State, state_out: State, control: Control | None, dt: float, prepare_next: bool = False):
         """One substep: state_in -> state_out, and the control's body from t to t + dt (its
         positions move by dt * body_v). The grid must have been placed (fit_grid). With
         config.fused_stress the element forces of state_out are computed here too and reused by
         the next step if it starts from state_out: a caller that edits a State's arrays in place
         between steps must set solver._stress_of = None. prepare_next (run_substeps, inside a
-        captured chunk): start the next substep's sample preparation beside this one's G2P.
-        scatter_next (run_substeps, not on a chunk's last substep): the next step follows on this
-        grid, so the element update may do its elements' P2G (element_p2g_in_update) unless that
-        step re-centres the grid first."""
+        captured chunk): start the next substep's sample preparation beside this one's G2P."""
         if self.n_nodes == 0:
             self.fit_grid(state_in)
         elif self.substeps_since_recenter >= self.recenter_every:
@@ -658,8 +617,7 @@ class MPMSolver:
         self.grid_update(state_in, control, dt)
         if prepare_next:
             self.prepare_next_splat(control)
-        no_recentre_next = self.config.dense_box is None and self.substeps_since_recenter + 1 < self.recenter_every
-        self.transfer_g2p(state_in, state_out, control, dt, scatter_next=scatter_next and no_recentre_next)
+        self.transfer_g2p(state_in, state_out, control, dt)
         self.substeps_since_recenter += 1
 
     def chunk_substeps(self) -> int:
@@ -676,8 +634,8 @@ class MPMSolver:
             self.fit_grid(s0)
         if not (self._cuda and self.config.cuda_graphs):
             a, b = s0, s1
-            for i in range(k):
-                self.step(a, b, control, dt, scatter_next=i + 1 < k)
+            for _ in range(k):
+                self.step(a, b, control, dt)
                 a, b = b, a
             return
         # a replayed graph always starts with a re-centring (harmless right after fit_grid)
@@ -704,7 +662,7 @@ class MPMSolver:
                 if overlap:
                     self.prepare_next_splat(control)  # the first splat's, beside the re-centring and P2G
                 for i in range(k):
-                    self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k, scatter_next=i + 1 < k)
+                    self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k)
                     a, b = b, a
             graph = cap.graph
             if len(self._graphs) >= MAX_CACHED_GRAPHS:  # an odd k alternates two keys (parity, buffers)
@@ -717,7 +675,6 @@ class MPMSolver:
         # the host side as the chunk's last substep leaves it (a replay does not run step())
         self._flag_parity = (p0 + k) % 2
         self._stress_of = (s1 if k % 2 else s0) if self.config.fused_stress else None
-        self._elements_scattered_for = None  # a chunk's last substep leaves the elements to the next P2G
         self._accumulators_clean = True
 
     def read_faults(self, reset: bool = True) -> np.ndarray:

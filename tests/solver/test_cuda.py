@@ -25,8 +25,7 @@ def test_cuda_matches_cpu():
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(gather_block=32), dict(element_gather_in_g2p=False), dict(element_p2g_in_update=True),
-                                    dict(element_p2g_in_update=True, element_p2g_lanes=1),
+@pytest.mark.parametrize("option", [dict(gather_block=32), dict(element_gather_in_g2p=False),
                                     dict(gather_block=32, element_gather_in_g2p=False), dict(fused_stress=False),
                                     dict(prepared_samples=True, overlap_prepare=False), dict(overlap_prepare=False),
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
@@ -34,8 +33,7 @@ def test_cuda_matches_cpu():
                                     dict(first_box_headroom=1.0)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
-    gathers, the element particles' gather in the element update, their P2G done by the element
-    update (one or three threads an element), a separate element-stress
+    gathers, the element particles' gather in the element update, a separate element-stress
     launch, collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
     frame, the CPU's growth factor, a first box without headroom) move the cloth as the CUDA
@@ -52,8 +50,7 @@ def test_cuda_fast_paths_keep_the_motion(option):
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False), dict(overlap_prepare=False),
-                                    dict(element_p2g_in_update=True)])
+@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False), dict(overlap_prepare=False)])
 def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
     """A chunk of an odd number of substeps ends on the other flag/list parity (and, with
     fused_stress, the CUDA default, on the other state): replayed graphs must pick up where the last one left off,

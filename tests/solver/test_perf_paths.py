@@ -360,41 +360,6 @@ def test_element_gather_in_the_g2p_launch_gives_the_same_motion():
     np.testing.assert_array_equal(a.final_d3, b.final_d3)
 
 
-@pytest.mark.parametrize("recenter_every", [2, 10])
-def test_element_p2g_in_the_element_update_gives_the_same_motion(recenter_every):
-    """element_p2g_in_update: the element update puts its elements' share of the next P2G on
-    the grid (the node pass has just cleared it), and that P2G adds only the vertices': the same
-    sums in another order, so the motion to float rounding; never across a re-centring."""
-    cfg = dict(recenter_every=recenter_every, margin_cells=max(3, recenter_every), fused_stress=True)
-    a = _drop(SolverConfig(**cfg), n_frames=4)
-    b = _drop(SolverConfig(element_p2g_in_update=True, **cfg), n_frames=4)
-    assert a.success.all() and b.success.all()
-    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
-    np.testing.assert_allclose(a.positions, b.positions, atol=1e-5)
-    np.testing.assert_allclose(a.final_d3, b.final_d3, atol=1e-4)
-
-
-def test_element_p2g_in_the_element_update_leaves_the_p2g_grid_of_the_plain_step():
-    """After a substep whose element update scattered its elements, the next P2G (vertices
-    only) leaves the node masses and momenta a full P2G of the same state would."""
-    sv, sf = icosphere(2, 0.08)
-    v, f = sheet(7, 7, 0.2, 0.2, 0.1)
-    model = build_model(v, f, [CLOTH], body_faces=sf)
-    grids = []
-    for on in (False, True):
-        solver = MPMSolver(model, 0.025, SolverConfig(element_p2g_in_update=on, fused_stress=True, recenter_every=10, margin_cells=10))
-        s0, s1 = initial_state(model, v), initial_state(model, v)
-        solver.fit_grid(s0)
-        dt = 0.5 * solver.elastic_dt()
-        solver.step(s0, s1, None, dt, scatter_next=True)
-        assert (solver._elements_scattered_for is s1) == on
-        solver.transfer_p2g(s1, dt)
-        grids.append((solver.node_mass(), solver.node_momentum()))
-    assert grids[0][0].sum() > 0
-    np.testing.assert_allclose(grids[1][0], grids[0][0], rtol=1e-5, atol=1e-12)
-    np.testing.assert_allclose(grids[1][1], grids[0][1], rtol=1e-4, atol=1e-9)
-
-
 def test_prepared_samples_give_the_same_motion():
     """prepared_samples: each merged collider sample's point, velocity and normal sum computed
     once a substep, then splatted, gives the motion of the splat that sums them per lane."""
