@@ -32,7 +32,7 @@ fi
 if command -v ncu >/dev/null; then
   PYTHONPATH=$root:${PYTHONPATH:-} timeout 300 ncu --clock-control none --section SpeedOfLight --section LaunchStats \
     --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis \
-    -k "regex:p2g_particles|splat_body|prepare_samples|update_nodes|g2p_particles|update_elements|element_stress|particle_bounds" \
+    -k "regex:p2g_particles|splat_body|prepare_samples|update_nodes|g2p_vertices|update_elements|element_stress|particle_bounds" \
     -s 70 -c 14 python3 bench/ncu_frame.py > "$out/ncu.txt" 2>&1 || echo "ncu failed (see $out/ncu.txt)"
   echo "=== ncu: $(( $(date +%s) - t0 )) s"
 fi

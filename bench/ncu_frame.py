@@ -2,7 +2,7 @@
 profile the solver's kernels one by one. On the GPU machine:
 
     ncu --clock-control none --section SpeedOfLight --section Occupancy --section WarpStateStats \\
-        -k "regex:p2g_particles|splat_body|update_nodes|g2p_particles|update_elements|element_stress" \\
+        -k "regex:p2g_particles|splat_body|update_nodes|g2p_vertices|update_elements|element_stress" \\
         -s 70 -c 14 python3 bench/ncu_frame.py [key=value ...]
 
 key=value pairs are SolverConfig overrides (integers), e.g. gather_block=32. Only Warp and

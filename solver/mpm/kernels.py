@@ -516,7 +516,7 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
 
 
 @wp.kernel
-def g2p_particles(
+def g2p_vertices(
     x: wp.array(dtype=wp.vec3),
     v_old: wp.array(dtype=wp.vec3),
     grid_v: wp.array(dtype=wp.vec3),
@@ -536,39 +536,21 @@ def g2p_particles(
     body_v: wp.array(dtype=wp.vec3),
     lanes: int,
     clear_force: int,
-    n_vertex_slots: int,
-    n_tris: int,
-    elem_x: wp.array(dtype=wp.vec3),
-    d3: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
     affine_out: wp.array(dtype=wp.mat33),
     fault: wp.array(dtype=int),
     vertex_force: wp.array(dtype=wp.vec4),
-    d3_out: wp.array(dtype=wp.vec3),
 ):
-    """Slots below n_vertex_slots (B*V) are vertices: APIC G2P; a non-finite or over-CFL result
-    is never written (fault bit set instead). With follow_body, attached vertices (vertex_att
-    >= 0) then ride their body triangle: grid C, body position and velocity. body_x is the body
-    at the end of the substep (update_nodes advanced it). With clear_force, vertex_force is
-    zeroed for update_elements to fill.
+    """APIC G2P; a non-finite or over-CFL result is never written (fault bit set instead).
+    With follow_body, attached vertices (vertex_att >= 0) then ride their body triangle: grid C,
+    body position and velocity. body_x is the body at the end of the substep (update_nodes
+    advanced it). With clear_force, vertex_force is zeroed for update_elements to fill.
 
-    The other slots (B*T, launched only with SolverConfig.element_gather_in_g2p) are the element
-    particles' own gather: d3_out = (I + dt grad v) d3 at the element's centroid, which
-    update_elements then maps back. Their gather needs only the grid, so it runs beside the
-    vertices' instead of after them (the element update needs the vertices' new positions).
-
-    Launch dim (particles, lanes): lanes = 1 is a thread a particle; lanes = 32 (CUDA, launched
+    Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 32 (CUDA, launched
     with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
-    writes the particle."""
+    writes the vertex."""
     p, lane = wp.tid()
-    if p >= n_vertex_slots:
-        e = p - n_vertex_slots
-        be = e // n_tris
-        _ve, grad_v, _outside = apic_gather(grid_v, be, (elem_x[e] - origin[be]) / dx, lane, lanes, dims, dx)
-        if lane == 0:
-            d3_out[e] = d3[e] + dt * (grad_v * d3[e])
-        return
     b = p // n_verts
     v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
     if lane != 0:
@@ -625,7 +607,6 @@ def update_elements(
     lam: wp.array(dtype=float),
     carry_momentum: int,
     stress_next: int,
-    predicted: int,
     elem_x_out: wp.array(dtype=wp.vec3),
     elem_v_out: wp.array(dtype=wp.vec3),
     d3_out: wp.array(dtype=wp.vec3),
@@ -634,24 +615,18 @@ def update_elements(
     elem_grad: wp.array(dtype=wp.mat33),
 ):
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
-    With stress_next, then element_forces of the new state (g2p_particles zeroed vertex_force).
-    With predicted, g2p_particles has already gathered (I + dt grad v) d3 into d3_out (read here
-    before it is overwritten); else this launch gathers it (lanes threads an element, lane 0
-    writes, as in g2p_particles)."""
+    With stress_next, then element_forces of the new state (g2p_vertices zeroed vertex_force).
+    Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
     e, lane = wp.tid()
     b = e // n_tris
-    d = wp.vec3(0.0)
-    if predicted != 0:
-        d = d3_out[e]
-    else:
-        _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
-        d = d3[e] + dt * (grad_v * d3[e])
+    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
     if lane != 0:
         return
     f = faces[e - b * n_tris]
     i0 = b * n_verts + f[0]
     i1 = b * n_verts + f[1]
     i2 = b * n_verts + f[2]
+    d = d3[e] + dt * (grad_v * d3[e])
     elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
     elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
     if isotropic[e] == 0:

@@ -14,7 +14,7 @@ from . import grid as gr
 from . import kernels as k
 from .model import Control, Model, State
 
-# fault bits written by g2p_particles
+# fault bits written by g2p_vertices
 FAULT_NONFINITE = 1
 FAULT_CFL = 2
 FAULT_OUTSIDE_GRID = 4
@@ -59,14 +59,15 @@ class SolverConfig:
     # (full-scale stress fast_spin: 7.4x rest; docs/solver.md). Nodes dominated by the band keep
     # the override (a clean pinned boundary: the hanging-strip convergence tests need it).
     attachment_override_share: float = 0.5
-    # Threads that share one particle's 27-node scatter (P2G, collider and attachment splats; see
-    # kernels.py). None = per device: CPU 1 (the plain loop; its threads run one after another),
-    # CUDA 9 (bench_gpu.py's --lanes sweep measures 1/3/9/27).
+    # Threads that share one particle's 27-node scatter in P2G (see kernels.py). None = per
+    # device: CPU 1 (the plain loop; its threads run one after another), CUDA 8 (H100,
+    # 2026-12-21, against 9 in two calls: -0.34 and -0.44 ms a frame with the noise control
+    # within 0.1; 6 +0.1, 7 +1.1, 27 and 3 several ms slower; bench/GPU_NOTES.md).
     stencil_lanes: int | None = None
-    # Threads that share one body sample's (or attached vertex's) scatter in the body splat;
-    # None = stencil_lanes. Apart from P2G's because the two kernels differ in work a node (the
-    # splat sums face normals once a sample, P2G reads a particle's state once). P2G's 9 measured
-    # best on an H100 (2026-12-21: 27 lanes +1.2 to +1.4 ms a frame, 18 +0.9 to +3.3, 3 +4.6 to +6.4).
+    # Threads that share one body sample's (or attached vertex's) scatter in the body splat.
+    # None = per device: CUDA 9 (H100, 2026-12-21: 27 lanes +1.2 to +1.8 ms a frame, 18 +0.9 to
+    # +3.3, 8 +0.2, 6 -0.1, 3 -0.1 to +6.4 (the last before the splat read prepared samples)),
+    # CPU stencil_lanes.
     splat_lanes: int | None = None
     # An axis of the grid that no longer fits grows to max(need, growth_factor x its size).
     # Each growth is a new allocation and so a new CUDA graph capture (on an H100 6 captures in 8
@@ -87,11 +88,6 @@ class SolverConfig:
     # and warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against
     # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
-    # The element particles' grid gather (their velocity gradient, which updates d3) runs in the
-    # G2P launch beside the vertices' instead of in the element update: it needs only the grid,
-    # while the rest of the element update needs the vertices' new positions. The element update
-    # then reads the result (same values, one gather fewer after G2P on the critical path).
-    element_gather_in_g2p: bool = True
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -162,8 +158,8 @@ class SolverConfig:
             margin_cells=int(pick(self.margin_cells, 6, 3)),
             recenter_every=int(pick(self.recenter_every, 10, 2)),
             check_every=int(pick(self.check_every, 0, 50)),
-            stencil_lanes=int(pick(self.stencil_lanes, 9, 1)),
-            splat_lanes=int(self.splat_lanes if self.splat_lanes is not None else pick(self.stencil_lanes, 9, 1)),
+            stencil_lanes=int(pick(self.stencil_lanes, 8, 1)),
+            splat_lanes=int(self.splat_lanes if self.splat_lanes is not None else (9 if cuda else pick(self.stencil_lanes, 8, 1))),
             node_blocks=node_blocks,
             block_list=bool(pick(self.block_list, True, False)) and node_blocks,
             fused_stress=bool(pick(self.fused_stress, True, False)),
@@ -575,15 +571,12 @@ class MPMSolver:
         # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
         # its threads (32 blocks at most)
         block = {"block_dim": 128} if lanes > 1 else self._particle_launch
-        n_vertex_slots = m.n_instances * m.n_verts
-        predicted = bool(m.n_tris and self.config.element_gather_in_g2p)
         wp.launch(
-            k.g2p_particles,
-            dim=(n_vertex_slots + (m.n_instances * m.n_tris if predicted else 0), lanes),
+            k.g2p_vertices,
+            dim=(m.n_instances * m.n_verts, lanes),
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
-                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused),
-                    n_vertex_slots, max(m.n_tris, 1), state_in.elem_x, state_in.d3],
-            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force, state_out.d3],
+                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused)],
+            outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force],
             device=dev,
             **block,
         )
@@ -594,7 +587,7 @@ class MPMSolver:
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
                     self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
-                    int(self.config.element_momentum), int(fused), int(predicted),
+                    int(self.config.element_momentum), int(fused),
                 ],
                 outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,

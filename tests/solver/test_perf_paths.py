@@ -348,18 +348,6 @@ def test_stress_computed_in_the_element_update_gives_the_same_motion():
     np.testing.assert_array_equal(a.final_d3, b.final_d3)
 
 
-def test_element_gather_in_the_g2p_launch_gives_the_same_motion():
-    """element_gather_in_g2p: the element particles' (I + dt grad v) d3 gathered in the G2P
-    launch and mapped back by the element update is the update that gathers it itself: the same
-    arithmetic, so the same motion and the same final d3, bit for bit."""
-    a = _drop(SolverConfig(element_gather_in_g2p=False), n_frames=4)
-    b = _drop(SolverConfig(element_gather_in_g2p=True), n_frames=4)
-    assert a.success.all() and b.success.all()
-    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
-    np.testing.assert_array_equal(a.positions, b.positions)
-    np.testing.assert_array_equal(a.final_d3, b.final_d3)
-
-
 def test_prepared_samples_give_the_same_motion():
     """prepared_samples: each merged collider sample's point, velocity and normal sum computed
     once a substep, then splatted, gives the motion of the splat that sums them per lane."""
