@@ -583,10 +583,26 @@ def penetration_depth(
     depth[p] = inside_depth(mesh, x[p], max_dist)
 
 
+def _planar(points: np.ndarray) -> np.ndarray:
+    """(..., 3) points as a contiguous (3, n) array: numpy reduces a contiguous row many times
+    faster than a stride-3 column (min over axis 0 of a 10k x 3 float32 array: 0.38 ms against
+    0.015 for the copy and the row reductions), which simulate_garment does every frame."""
+    return np.ascontiguousarray(points.reshape(-1, 3).T)
+
+
 def max_speed(v: np.ndarray) -> float:
     if v.size == 0:
         return 0.0
-    return float(math.sqrt(np.max(np.einsum("...i,...i->...", v, v))))
+    t = _planar(v)
+    return float(math.sqrt(np.max(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])))
+
+
+def point_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) float64 (..., 3) of points (..., n, 3) over their n axis (the same values as
+    points.min(axis=-2), points.max(axis=-2), without the slow strided reduction)."""
+    lead = points.shape[:-2]
+    t = np.ascontiguousarray(np.moveaxis(points.reshape(-1, points.shape[-2], 3), -1, -2))  # (m, 3, n)
+    return (t.min(axis=-1).astype(np.float64).reshape(*lead, 3), t.max(axis=-1).astype(np.float64).reshape(*lead, 3))
 
 
 @wp.kernel

@@ -471,7 +471,7 @@ def simulate_garment(
                 # the run's merged sample set (laid once): this frame's active samples, selected and
                 # compacted on the device (frame_device.FrameDevice.select)
                 xs = x_np.reshape(-1, 3)
-                x_lo, x_hi = (xs.min(axis=0), xs.max(axis=0)) if xs.size else (np.zeros(3), np.zeros(3))
+                x_lo, x_hi = col.point_bounds(xs) if xs.size else (np.zeros(3), np.zeros(3))
                 with host_part("select", n):
                     fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
                               bool(cfg.cull_samples and xs.size), control)

@@ -306,7 +306,7 @@ class MPMSolver:
             return
         if host_x is not None and host_x.size:
             self._measure_bounds(state)  # for the re-centring below, on the device
-            lo, hi = host_x.min(axis=1).astype(np.float64), host_x.max(axis=1).astype(np.float64)
+            lo, hi = col.point_bounds(host_x)
         else:
             lo, hi = self.garment_bounds(state)
         extent = (hi - lo).max(axis=0)

@@ -436,3 +436,18 @@ def test_morton_renumbered_particles_take_initial_velocities_in_the_callers_orde
     assert a.success.all() and b.success.all()
     np.testing.assert_allclose(b.velocities[:, 0], a.velocities[:, 0], atol=0)
     np.testing.assert_allclose(b.positions, a.positions, atol=1e-6)
+
+
+def test_point_bounds_and_max_speed_match_the_plain_numpy_reductions():
+    """The per-frame host reductions on contiguous rows give numpy's own min/max exactly and the
+    largest speed to float32 rounding, for one instance and for a batch."""
+    rng = np.random.default_rng(3)
+    for shape in [(17, 3), (1, 1000, 3), (4, 250, 3)]:
+        x = rng.normal(size=shape).astype(np.float32)
+        lo, hi = col.point_bounds(x)
+        np.testing.assert_array_equal(lo, x.min(axis=-2))
+        np.testing.assert_array_equal(hi, x.max(axis=-2))
+        assert lo.dtype == np.float64 and lo.shape == shape[:-2] + (3,)
+        want = float(np.sqrt(np.max(np.sum(x.astype(np.float64) ** 2, axis=-1))))
+        assert abs(col.max_speed(x) - want) <= 1e-6 * want
+    assert col.max_speed(np.zeros((0, 3), np.float32)) == 0.0
