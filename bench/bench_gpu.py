@@ -213,10 +213,11 @@ def main():
     # the CUDA defaults since 2026-12-21 (fused_stress, check_every 0, block_list with
     # growth_factor 1.3) each turned off, then the opt-ins (measured no better on an H100 on
     # 2026-12-21, bench/GPU_NOTES.md)
-    # and the levers of 2026-12-21 night (overlap_prepare, first_box_headroom, stencil_lanes 8:
-    # CUDA defaults), with fused_stress=1 (= the default) as a control of the noise between runs
-    ap.add_argument("--variants", default="fused_stress=1;overlap_prepare=0;stencil_lanes=9;stencil_lanes=6;"
-                    "recenter_every=40;fused_stress=0;check_every=50;block_list=0,growth_factor=1.1",
+    # and the levers of 2026-12-21 night (overlap_prepare, first_box_headroom, stencil_lanes 8,
+    # recenter_every 40: CUDA defaults), with fused_stress=1 (= the default) as a control of the
+    # noise between runs
+    ap.add_argument("--variants", default="fused_stress=1;overlap_prepare=0;stencil_lanes=9;recenter_every=10;"
+                    "fused_stress=0;check_every=50;block_list=0,growth_factor=1.1",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     ap.add_argument("--config", default="",
                     help="SolverConfig overrides (key=value,...) of the headline run (recorded in settings): to time a "

@@ -35,8 +35,11 @@ class SolverConfig:
     # substeps between grid re-centrings (device only, no sync). Between two re-centrings a
     # particle moves <= recenter_every cells (G2P clamps speed to dx/dt), so margin_cells >=
     # recenter_every keeps every stencil inside the grid. None = per device: CPU 3 and 2 (node
-    # passes cost per node: keep the box tight, re-centring is cheap); CUDA 6 and 10 (node passes
-    # are bandwidth-cheap, the bounds reduction's atomics are not).
+    # passes cost per node: keep the box tight, re-centring is cheap); CUDA 6 and 40: there
+    # check_every 0 pads the box for the whole frame's motion at the frame's starting speed, so
+    # the re-centring only follows what the garment gains within a frame, and a frame that still
+    # reaches the edge is run again (H100, 2026-12-21, full 8-frame runs alternated 3 times: 40
+    # -0.24 ms a frame against 10, 400 -0.20; bench/GPU_NOTES.md).
     margin_cells: int | None = None
     recenter_every: int | None = None
     # Substeps between host checks that the grid is still large enough (each one waits for the
@@ -156,7 +159,7 @@ class SolverConfig:
         return dataclasses.replace(
             self,
             margin_cells=int(pick(self.margin_cells, 6, 3)),
-            recenter_every=int(pick(self.recenter_every, 10, 2)),
+            recenter_every=int(pick(self.recenter_every, 40, 2)),
             check_every=int(pick(self.check_every, 0, 50)),
             stencil_lanes=int(pick(self.stencil_lanes, 8, 1)),
             splat_lanes=int(self.splat_lanes if self.splat_lanes is not None else (9 if cuda else pick(self.stencil_lanes, 8, 1))),
