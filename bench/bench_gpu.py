@@ -73,12 +73,14 @@ def frame_stats(r, warmup):
     }
 
 
-def occupied_nodes(x, dx):
-    """Distinct grid nodes in the quadratic B-spline stencils of the points x (N, 3)."""
+def occupied_nodes(x, dx, block=1):
+    """Distinct grid nodes in the quadratic B-spline stencils of the points x (N, 3); block > 1:
+    distinct block^3-node blocks holding them (on the world lattice; the solver's box origin
+    shifts the block edges, so this is an estimate of the blocks the node pass visits)."""
     base = np.floor(x / dx - 0.5).astype(np.int64)
     offs = np.stack(np.meshgrid([0, 1, 2], [0, 1, 2], [0, 1, 2], indexing="ij"), -1).reshape(-1, 3)
     nodes = (base[:, None, :] + offs[None]).reshape(-1, 3)
-    return int(np.unique(nodes, axis=0).shape[0])
+    return int(np.unique(np.floor_divide(nodes, block), axis=0).shape[0])
 
 
 def floor_estimate(scene, r, dx, substeps, bandwidth):
@@ -91,6 +93,8 @@ def floor_estimate(scene, r, dx, substeps, bandwidth):
     x = r.positions[0, -1].astype(np.float64)
     cen = x[scene["faces"]].mean(axis=1)
     occ = occupied_nodes(np.concatenate([x, cen]), dx)
+    # the node pass visits the 4^3 blocks that stencils touch (block_list), not the whole box
+    visited = min(box, 64 * occupied_nodes(np.concatenate([x, cen]), dx, block=4))
     per = {
         # x, v, C read by P2G (60) + mass, force (16); G2P reads x (12), writes x, v, C (60)
         "vertex": 148,
@@ -104,18 +108,19 @@ def floor_estimate(scene, r, dx, substeps, bandwidth):
         # attachment (16), update reads those 64 and writes v (12) + clears them (64), G2P and
         # the element update read v (12)
         "occupied_node": 216,
-        # empty node of the box: update reads momentum+mass (16), writes v (12)
+        # empty node of a visited block: update reads momentum+mass (16), writes v (12)
         "empty_node": 28,
     }
     nbytes = (v * per["vertex"] + t * per["triangle"] + s * per["collider_sample"]
-              + occ * per["occupied_node"] + max(box - occ, 0) * per["empty_node"])
+              + occ * per["occupied_node"] + max(visited - occ, 0) * per["empty_node"])
     return {
         "floor_ms_per_frame": round(1e3 * substeps * nbytes / bandwidth, 3),
         "bytes_per_substep": int(nbytes),
         "formula": "floor_ms_per_frame = 1e3 * substeps * (V*b_vertex + T*b_triangle + S*b_sample + "
-                   "N_occupied*b_occupied + (N_box - N_occupied)*b_empty) / HBM_bandwidth",
+                   "N_occupied*b_occupied + (N_visited - N_occupied)*b_empty) / HBM_bandwidth; N_visited = nodes "
+                   "of the 4^3 blocks the stencils touch (the listed node pass), at most the box",
         "bytes_per_item": per,
-        "counts": {"V": v, "T": t, "S": s, "N_occupied": occ, "N_box": box, "substeps": int(substeps)},
+        "counts": {"V": v, "T": t, "S": s, "N_occupied": occ, "N_visited": visited, "N_box": box, "substeps": int(substeps)},
         "hbm_bytes_per_s": bandwidth,
     }
 
