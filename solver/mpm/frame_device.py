@@ -12,17 +12,14 @@ Before the substeps of a frame:
     edge a third of the radius, dilated by three cubes), compacted into `active` by an exclusive
     prefix sum: ascending sample order, deterministic, no host work.
 After the substeps:
-  * one read-back of the garment state, the fault bits and the sample counts (`read_state`);
   * success checks: non-finite flag, max edge stretch over the judged edges (float64 ratio of
     the float32 length, as the numpy check did) and the deepest non-attached vertex inside the
-    body (winding number), reduced per instance on the device, on copies of the garment and the
-    body, on a second stream on CUDA (`launch_checks`): the next frame's substeps run beside
-    them, and simulate_garment collects them a frame later (`collect_checks`).
+    body (winding number), reduced per instance on the device and read back in one go with the
+    garment state, the fault bits and the sample counts (`FrameReadback`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import numpy as np
@@ -309,38 +306,28 @@ def edge_checks(
 
 
 @wp.kernel
-def pack_state_stats(
-    n_inst: int,
-    fault: wp.array(dtype=int),
-    counts: wp.array(dtype=int),
-    out: wp.array(dtype=wp.float64),
-):
-    """The numbers read with the garment's state: [faults (B), active samples, box samples];
-    resets the faults (solver.read_faults' reset)."""
-    for b in range(n_inst):
-        out[b] = wp.float64(fault[b])
-        fault[b] = 0
-    out[n_inst] = wp.float64(counts[0])
-    out[n_inst + 1] = wp.float64(counts[1])
-
-
-@wp.kernel
-def pack_check_stats(
+def pack_frame_stats(
     n_inst: int,
     stretch_max: wp.array(dtype=wp.float64),
     depth_max: wp.array(dtype=float),
     nonfinite: wp.array(dtype=int),
+    fault: wp.array(dtype=int),
+    counts: wp.array(dtype=int),
     out: wp.array(dtype=wp.float64),
 ):
-    """One float64 record of a frame's checks: [stretch (B), depth (B), non-finite (B)]; resets
-    the accumulators."""
+    """One float64 record per frame: [stretch (B), depth (B), non-finite (B), faults (B), active
+    samples, box samples]; resets the accumulators (faults too: solver.read_faults' reset)."""
     for b in range(n_inst):
         out[b] = stretch_max[b]
         out[n_inst + b] = wp.float64(depth_max[b])
         out[2 * n_inst + b] = wp.float64(nonfinite[b])
+        out[3 * n_inst + b] = wp.float64(fault[b])
         stretch_max[b] = wp.float64(-1.0)
         depth_max[b] = 0.0
         nonfinite[b] = 0
+        fault[b] = 0
+    out[4 * n_inst] = wp.float64(counts[0])
+    out[4 * n_inst + 1] = wp.float64(counts[1])
 
 
 # --------------------------------------------------------------------------- host drivers
@@ -424,19 +411,11 @@ class FrameDevice:
             self.edges = wp.array(judged_edges.astype(np.int32), dtype=wp.vec2i, device=device)
             self.rest = wp.array(np.ascontiguousarray(judged_rest, dtype=np.float64).reshape(-1), dtype=wp.float64, device=device)
         self.counts = wp.zeros(2, dtype=int, device=device)  # [active samples, box samples]
-        self.state_out = wp.zeros(b + 2, dtype=wp.float64, device=device)
-        self.state_host = wp.zeros(b + 2, dtype=wp.float64, device="cpu", pinned=self.cuda)
-        self.check_out = wp.zeros(3 * b, dtype=wp.float64, device=device)
-        self.check_host = wp.zeros(3 * b, dtype=wp.float64, device="cpu", pinned=self.cuda)
+        n_out = 4 * b + 2
+        self.out = wp.zeros(n_out, dtype=wp.float64, device=device)
+        self.out_host = wp.zeros(n_out, dtype=wp.float64, device="cpu", pinned=self.cuda)
         self.x_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
         self.v_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
-        # the checks run on their own copies of the garment and the body (launch_checks), on a
-        # second stream on CUDA, so the next frame's substeps need not wait for them
-        self.check_x = wp.zeros(b * nv, dtype=wp.vec3, device=device)
-        self.check_points = wp.zeros(probe.points.shape[0], dtype=wp.vec3, device=device) if self.do_depth else None
-        self.check_mesh = None
-        self.check_stream = wp.Stream(device) if self.cuda else None
-        self.check_event = None
         # sample selection buffers (allocated on first use)
         self.keep = None
         self.offset = None
@@ -514,66 +493,34 @@ class FrameDevice:
 
     # ------------------------------------------------------------------ after the substeps
 
-    def read_state(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray):
-        """One read-back after a frame's substeps: positions and velocities into pos_out / vel_out
-        (B, V, 3), the step faults (reset) and the sample counts."""
-        dev = self.device
-        wp.launch(pack_state_stats, dim=1, inputs=[self.b, fault, self.counts, self.state_out], device=dev)
-        wp.copy(self.state_host, self.state_out)
+    def checks_and_read(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray):
+        """Checks of state (x, v) on the device, then one read-back: positions and velocities into
+        pos_out / vel_out (B, V, 3), and the per-instance numbers (see pack_frame_stats)."""
+        dev, m = self.device, self.model
+        if self.do_depth:
+            self.probe.ensure_mesh()
+        if self.b * self.nv:
+            wp.launch(vertex_checks, dim=self.b * self.nv,
+                      inputs=[x, self.nv, self.attached, self.probe.mesh.id if self.do_depth else wp.uint64(0), int(self.do_depth),
+                              1.0e6, self.depth, self.depth_max, self.nonfinite], device=dev)
+        if self.n_judged:
+            wp.launch(edge_checks, dim=self.b * self.n_judged,
+                      inputs=[x, self.edges, self.rest, self.nv, self.n_judged, self.stretch_max], device=dev)
+        wp.launch(pack_frame_stats, dim=1, inputs=[self.b, self.stretch_max, self.depth_max, self.nonfinite, fault, self.counts, self.out],
+                  device=dev)
+        wp.copy(self.out_host, self.out)
         if self.b * self.nv:
             wp.copy(self.x_host, x)
             wp.copy(self.v_host, v)
-        wp.synchronize_stream(wp.get_stream(dev)) if self.cuda else wp.synchronize_device(dev)
+        wp.synchronize_device(dev)
         shape = (self.b, self.nv, 3)
         pos_out[...] = self.x_host.numpy().reshape(shape)
         vel_out[...] = self.v_host.numpy().reshape(shape)
-        o = self.state_host.numpy().copy()
-        b = self.b
-        return dict(faults=o[:b].astype(np.int64), n_active=int(o[b]), n_box=int(o[b + 1]))
-
-    def launch_checks(self, x: wp.array):
-        """Start the checks of the garment at x against the body at probe.points (both copied
-        now): non-finite positions, depth inside the body, edge stretch. On CUDA they run on a
-        second stream, beside whatever the caller issues next; collect_checks waits for them.
-        One check at a time: collect before launching the next."""
-        dev = self.device
-        if self.b * self.nv:
-            wp.copy(self.check_x, x)
-        if self.do_depth:
-            wp.copy(self.check_points, self.probe.points)
-        stream = self.check_stream
-        if stream is not None:
-            stream.wait_stream(wp.get_stream(dev))
-        with (wp.ScopedStream(stream) if stream is not None else contextlib.nullcontext()):
-            if self.do_depth:
-                if self.check_mesh is None:
-                    self.check_mesh = wp.Mesh(points=self.check_points, indices=self.probe.indices)
-                else:
-                    self.check_mesh.refit()
-            if self.b * self.nv:
-                wp.launch(vertex_checks, dim=self.b * self.nv,
-                          inputs=[self.check_x, self.nv, self.attached, self.check_mesh.id if self.do_depth else wp.uint64(0),
-                                  int(self.do_depth), 1.0e6, self.depth, self.depth_max, self.nonfinite], device=dev)
-            if self.n_judged:
-                wp.launch(edge_checks, dim=self.b * self.n_judged,
-                          inputs=[self.check_x, self.edges, self.rest, self.nv, self.n_judged, self.stretch_max], device=dev)
-            wp.launch(pack_check_stats, dim=1, inputs=[self.b, self.stretch_max, self.depth_max, self.nonfinite, self.check_out],
-                      device=dev)
-            wp.copy(self.check_host, self.check_out)
-            if stream is not None:
-                self.check_event = stream.record_event()
-
-    def collect_checks(self):
-        """The numbers of the checks launch_checks started (waits for them)."""
-        if self.check_event is not None:
-            wp.synchronize_event(self.check_event)
-            self.check_event = None
-        elif not self.cuda:
-            wp.synchronize_device(self.device)
-        o = self.check_host.numpy().copy()
+        o = self.out_host.numpy().copy()
         b = self.b
         stretch = np.where(self.any_valid, o[:b], 1.0)
-        return dict(stretch=stretch, depth=o[b:2 * b], nonfinite=o[2 * b:3 * b] != 0)
+        return dict(stretch=stretch, depth=o[b:2 * b], nonfinite=o[2 * b:3 * b] != 0, faults=o[3 * b:4 * b].astype(np.int64),
+                    n_active=int(o[4 * b]), n_box=int(o[4 * b + 1]))
 
     def vertex_depths(self) -> np.ndarray:
         """(B, V) depths of the last checks (the non-finite fallback reads them)."""

@@ -100,7 +100,7 @@ class BodyDepthProbe:
 
 # the steps of a frame's host part that simulate_garment times (timing["host_parts_s"]; the rest
 # of host_s is the bookkeeping between them)
-HOST_PARTS = ("frame_start_copy", "fit_grid", "body_frame", "select", "read_state", "checks", "record")
+HOST_PARTS = ("frame_start_copy", "fit_grid", "body_frame", "select", "checks_and_read", "record")
 
 # After the start-up push-out, edges stretched beyond this (a vertex pushed to another side of
 # the body than its neighbours) are shortened back towards their rest length, a few rounds.
@@ -387,7 +387,7 @@ def simulate_garment(
         host_parts[name][n] += time.perf_counter() - t
 
     def record(n, st, x_np):
-        """Success checks of frame n from the device-reduced numbers (st: FrameDevice.collect_checks)."""
+        """Success checks of frame n from the device-reduced numbers (st: FrameDevice.checks_and_read)."""
         d_all = None
         for i in range(b):
             why = []
@@ -409,24 +409,11 @@ def simulate_garment(
                 ok[i, n] = False
                 reasons[i][n] = f"frame {n}: " + "; ".join(why)
 
-    step_faults = {}  # frame -> the fault bits of the step into it, noted once its checks are recorded
-
-    def finish_checks(n):
-        """Record frame n's checks (FrameDevice.launch_checks, a frame ago: on CUDA they ran beside
-        the next frame's substeps), then what its step's faults add to its outcome."""
-        record(n, fd.collect_checks(), pos[:, n])
-        f = step_faults.pop(n, None)
-        for i in range(b if f is not None else 0):
-            if int(f[i]) & FAULT_NONFINITE:
-                ok[i, n] = False
-                reasons[i][n] = (reasons[i][n] or f"frame {n}: ") + "; non-finite step result (last finite state kept)"
-
     if fd.do_depth:
         probe.points.assign(frames[0].astype(np.float32))
-    st = fd.read_state(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
+    st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
     x_np, v_np = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(vel[:, 0])
-    fd.launch_checks(s0.x)
-    checks_pending = 0  # the frame whose checks launch_checks started last
+    record(0, st, x_np)
     # check_every 0: no host check inside a frame. The grid is sized at the frame's start for
     # the frame's growth; should the garment still reach the grid's edge (G2P's outside-grid
     # fault: a stencil lost nodes), the frame is run again from its start on a grown grid.
@@ -519,9 +506,9 @@ def simulate_garment(
             wp.synchronize_device(device)
             substep_s[n] += time.perf_counter() - ts  # the substep loop alone, every attempt (device-synchronised)
             substep_cpu_s[n] += time.thread_time() - tsc
-            # one read-back: garment state, faults, sample counts (the checks come after the attempts)
-            with host_part("read_state", n):
-                st = fd.read_state(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
+            # checks on the device, then one read-back: garment state, check numbers, faults, counts
+            with host_part("checks_and_read", n):
+                st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
             x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
             if not rerun_on_edge or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
                 break
@@ -531,16 +518,15 @@ def simulate_garment(
             n_samples_raw[n] = st["n_box"]
             n_samples_used[n] = st["n_active"]
         with host_part("record", n):
-            finish_checks(checks_pending)
-        with host_part("checks", n):
-            step_faults[n + 1] = faults
-            fd.launch_checks(s0.x)
-            checks_pending = n + 1
+            record(n + 1, st, x_np)
         frame_s[n] = time.perf_counter() - t0  # the whole frame, checks included
         frame_cpu_s[n] = time.thread_time() - c0  # CPU time of this thread (Warp's CPU kernels run on it)
         host_s[n] = frame_s[n] - substep_s[n]
         for i in range(b):
             f = int(faults[i])
+            if f & FAULT_NONFINITE:
+                ok[i, n + 1] = False
+                reasons[i][n + 1] = (reasons[i][n + 1] or f"frame {n + 1}: ") + "; non-finite step result (last finite state kept)"
             w = []
             if f & FAULT_CFL:
                 w.append("speed clamped to dx/dt")
@@ -549,7 +535,6 @@ def simulate_garment(
             warns[i][n + 1] = "; ".join(w)
         if progress is not None:
             progress(n + 1, n_frames)
-    finish_checks(checks_pending)
     timing = {
         "total_s": time.perf_counter() - t_start,
         "frame_s": frame_s.tolist(),

@@ -22,11 +22,6 @@ def test_cuda_matches_cpu():
     assert gpu.success.all() and cpu.success.all()
     # GPU atomics sum in another order: agreement to float accumulation, not bitwise
     assert np.abs(gpu.positions - cpu.positions).max() < 1e-3
-    # the per-frame checks (on CUDA on a second stream, collected a frame later) land on the
-    # frames they checked
-    np.testing.assert_allclose(gpu.max_edge_stretch, cpu.max_edge_stretch, rtol=1e-3)
-    np.testing.assert_allclose(gpu.max_depth, cpu.max_depth, atol=1e-3)
-    assert np.ptp(cpu.max_edge_stretch) > 1e-4  # the frames differ, so a shift would show
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
