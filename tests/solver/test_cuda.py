@@ -22,6 +22,10 @@ def test_cuda_matches_cpu():
     assert gpu.success.all() and cpu.success.all()
     # GPU atomics sum in another order: agreement to float accumulation, not bitwise
     assert np.abs(gpu.positions - cpu.positions).max() < 1e-3
+    # the per-frame checks (reduced on the device) agree too, frame by frame
+    np.testing.assert_allclose(gpu.max_edge_stretch, cpu.max_edge_stretch, rtol=1e-3)
+    np.testing.assert_allclose(gpu.max_depth, cpu.max_depth, atol=1e-3)
+    assert np.ptp(cpu.max_edge_stretch) > 1e-4  # the frames differ, so a shift would show
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
