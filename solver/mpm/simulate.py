@@ -446,7 +446,9 @@ def simulate_garment(
             if in_frame_checks:
                 expected_growth = spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est)
             else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
-                expected_growth = spread_speed(v_np, near_body) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
+                # the full speed even without a body: the box must hold the frame's translation
+                # too, since the re-centring comes only every recenter_every substeps (CUDA 40)
+                expected_growth = spread_speed(v_np, True) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
             reallocations = solver.grid_reallocations
             with host_part("fit_grid", n):
                 solver.fit_grid(s0, expected_growth=expected_growth, host_x=x_np)
@@ -471,10 +473,9 @@ def simulate_garment(
                 # the run's merged sample set (laid once): this frame's active samples, selected and
                 # compacted on the device (frame_device.FrameDevice.select)
                 xs = x_np.reshape(-1, 3)
-                x_lo, x_hi = col.point_bounds(xs) if xs.size else (np.zeros(3), np.zeros(3))
                 with host_part("select", n):
-                    fd.select(samples, s0.x, x_lo.astype(np.float64), x_hi.astype(np.float64), travel, radius,
-                              bool(cfg.cull_samples and xs.size), control)
+                    x_lo, x_hi = col.point_bounds(xs) if xs.size else (np.zeros(3), np.zeros(3))
+                    fd.select(samples, s0.x, x_lo, x_hi, travel, radius, bool(cfg.cull_samples and xs.size), control)
                 # CUDA: the splat is launched over the whole set (count on the device, read with the
                 # frame's results); CPU: over the active ones (a read here costs nothing)
                 control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])

@@ -23,6 +23,7 @@ FAULT_OUTSIDE_GRID = 4
 MAX_CACHED_GRAPHS = 4
 # threads an instance of the garment-bounds reduction on CUDA (a multiple of 32: warp shuffles)
 BOUNDS_THREADS = 1024
+assert BOUNDS_THREADS % 32 == 0
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
@@ -35,11 +36,12 @@ class SolverConfig:
     # substeps between grid re-centrings (device only, no sync). Between two re-centrings a
     # particle moves <= recenter_every cells (G2P clamps speed to dx/dt), so margin_cells >=
     # recenter_every keeps every stencil inside the grid. None = per device: CPU 3 and 2 (node
-    # passes cost per node: keep the box tight, re-centring is cheap); CUDA 6 and 40: there
-    # check_every 0 pads the box for the whole frame's motion at the frame's starting speed, so
-    # the re-centring only follows what the garment gains within a frame, and a frame that still
-    # reaches the edge is run again (H100, 2026-12-21, full 8-frame runs alternated 3 times: 40
-    # -0.24 ms a frame against 10, 400 -0.20; bench/GPU_NOTES.md).
+    # passes cost per node: keep the box tight, re-centring is cheap); CUDA 6 and 40, which
+    # breaks that bound on purpose: there check_every 0 pads the box for the whole frame's motion
+    # at the frame's starting speed (simulate_garment), so the re-centring only follows what the
+    # garment gains within a frame, and a frame that still reaches the edge is run again (H100,
+    # 2026-12-21, full 8-frame runs alternated 3 times: 40 -0.24 ms a frame against 10, 400
+    # -0.20; bench/GPU_NOTES.md).
     margin_cells: int | None = None
     recenter_every: int | None = None
     # Substeps between host checks that the grid is still large enough (each one waits for the
@@ -115,8 +117,9 @@ class SolverConfig:
     # Merged collider samples: one launch a substep computes each active sample's point,
     # velocity and normal sum once (collider.prepare_samples), and the splat's lanes read them;
     # without, every lane of a sample that reaches garment mass sums the face normals itself (up
-    # to `stencil_lanes` times a sample). Same values either way; off: no gain on an H100
-    # (2026-12-21: +0.3 and -0.3 ms a frame in two calls, bench/GPU_NOTES.md).
+    # to `stencil_lanes` times a sample). Same values either way. In line, before the splat, it
+    # gave nothing on an H100 (2026-12-21: +0.3 and -0.3 ms a frame in two calls); on CUDA
+    # overlap_prepare (below) prepares them anyway, on a second stream, whatever this says.
     prepared_samples: bool = False
     # On CUDA, compute those per-sample values (prepared_samples) on a second stream of the
     # captured graph: a substep's body samples depend only on the body, which the previous
@@ -191,6 +194,8 @@ class MPMSolver:
         self.splat_lanes = self.config.splat_lanes
         if not 1 <= self.splat_lanes <= 27:
             raise ValueError(f"splat_lanes must be in 1..27, got {self.splat_lanes}")
+        if not self.config.first_box_headroom >= 1.0:
+            raise ValueError(f"first_box_headroom must be >= 1, got {self.config.first_box_headroom}")
         if self.config.listed_blocks_in_flight < 1:
             raise ValueError(f"listed_blocks_in_flight must be >= 1, got {self.config.listed_blocks_in_flight}")
         if not self.config.growth_factor > 1.0:
@@ -647,19 +652,22 @@ class MPMSolver:
                None if control is None else (control.body_x.ptr, control.sample_face.ptr,
                                              control.sample_capacity or control.n_samples,
                                              None if control.group_start is None else control.group_start.ptr))
-        overlap = self._prepare_stream is not None and control is not None and self._merged_width(control) > 0
+        overlap = k > 0 and self._prepare_stream is not None and control is not None and self._merged_width(control) > 0
         if overlap:  # allocated outside the capture
             self._ensure_sample_values(self._merged_width(control))
-            key = (*key, self._sample_values[0].ptr)
+            key = (*key, *(a.ptr for a in self._sample_values))
         graph = self._graphs.get(key)
         if graph is None:
-            with wp.ScopedCapture(device=self.device) as cap:
-                a, b = s0, s1
-                if overlap:
-                    self.prepare_next_splat(control)  # the first splat's, beside the re-centring and P2G
-                for i in range(k):
-                    self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k)
-                    a, b = b, a
+            try:
+                with wp.ScopedCapture(device=self.device) as cap:
+                    a, b = s0, s1
+                    if overlap:
+                        self.prepare_next_splat(control)  # the first splat's, beside the re-centring and P2G
+                    for i in range(k):
+                        self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k)
+                        a, b = b, a
+            finally:
+                self._prepare_pending = False  # a capture that failed half-way leaves nothing in flight
             graph = cap.graph
             if len(self._graphs) >= MAX_CACHED_GRAPHS:  # an odd k alternates two keys (parity, buffers)
                 self._graphs.pop(next(iter(self._graphs)))

@@ -69,3 +69,24 @@ def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
     assert g.timing["graph_launches"] > 3 * g.timing["graph_captures"]  # replayed, not only captured
     assert g.success.all() and p.success.all()
     np.testing.assert_allclose(g.positions, p.positions, atol=1e-4)
+
+
+@pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
+def test_cuda_samples_prepared_beside_the_substeps_follow_a_moving_body():
+    """overlap_prepare prepares each substep's collider samples on a second stream after the node
+    pass that moved the body: with a body that moves (here a sphere rising into the sheet) a
+    preparation that ran too early, or not at all, would splat the body where it was. The
+    default graphs move the cloth as the samples prepared in line, and as plain launches do."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    frames = np.stack([sv + np.array([0.0, 0.02 * i, 0.0]) for i in range(6)]).astype(np.float32)
+    args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40)
+    cfg = dict(margin_cells=4, recenter_every=5)
+    runs = [simulate_garment(*args, device="cuda:0", config=SolverConfig(**cfg, **extra))
+            for extra in (dict(), dict(overlap_prepare=False, prepared_samples=True), dict(cuda_graphs=False))]
+    assert all(r.success.all() for r in runs)
+    assert runs[0].timing["graph_captures"] > 0
+    lift = runs[1].positions[:, -1, :, 1] - runs[1].positions[:, 0, :, 1]
+    assert lift.min() > 0.05  # the sphere (0.5 mm a substep) carried the sheet up
+    for r in runs[1:]:
+        np.testing.assert_allclose(runs[0].positions, r.positions, atol=1e-4)

@@ -359,7 +359,7 @@ def test_prepared_samples_give_the_same_motion():
 
 
 @pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(gather_block=3),
-                                    dict(stencil_lanes=0),
+                                    dict(stencil_lanes=0), dict(first_box_headroom=0.5),
                                     dict(splat_lanes=28), dict(growth_factor=1.0)])
 def test_launch_shape_settings_are_checked(option):
     """A launch shape the device cannot run is refused with the setting's name (gather_block=32
