@@ -446,8 +446,9 @@ def simulate_garment(
             if in_frame_checks:
                 expected_growth = spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est)
             else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
-                # the full speed even without a body: the box must hold the frame's translation
-                # too, since the re-centring comes only every recenter_every substeps (CUDA 40)
+                # near_body=True even without a body (the full speed, not the relative one): the box
+                # must hold the frame's translation too, as the re-centring comes only every
+                # recenter_every substeps (CUDA 40)
                 expected_growth = spread_speed(v_np, True) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
             reallocations = solver.grid_reallocations
             with host_part("fit_grid", n):

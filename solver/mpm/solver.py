@@ -165,7 +165,7 @@ class SolverConfig:
             recenter_every=int(pick(self.recenter_every, 40, 2)),
             check_every=int(pick(self.check_every, 0, 50)),
             stencil_lanes=int(pick(self.stencil_lanes, 8, 1)),
-            splat_lanes=int(self.splat_lanes if self.splat_lanes is not None else (9 if cuda else pick(self.stencil_lanes, 8, 1))),
+            splat_lanes=int(pick(self.splat_lanes, 9, self.stencil_lanes if self.stencil_lanes is not None else 1)),
             node_blocks=node_blocks,
             block_list=bool(pick(self.block_list, True, False)) and node_blocks,
             fused_stress=bool(pick(self.fused_stress, True, False)),
@@ -215,7 +215,7 @@ class MPMSolver:
         self._no_vec4 = wp.zeros(0, dtype=wp.vec4, device=self.device)
         self._sample_values = None  # (point, velocity + face count, normal sum) per merged sample slot (prepared_samples)
         # overlap_prepare: the stream the samples are prepared on, and whether a preparation for
-        # the next splat is in flight there (issued inside a captured chunk only)
+        # the next splat is in flight there (run_substeps issues them inside its captures)
         self._prepare_stream = wp.Stream(self.device) if self.config.overlap_prepare else None
         self._prepare_pending = False
         b = model.n_instances
@@ -489,7 +489,8 @@ class MPMSolver:
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         has_samples = bool(control.n_samples or (self._cuda and control.sample_capacity))
-        merged = has_samples and control.group_start is not None
+        width = self._merged_width(control)  # 0 unless the samples are merged
+        merged = width > 0
         if has_samples and not merged:
             wp.launch(
                 col.splat_body_samples,
@@ -501,7 +502,6 @@ class MPMSolver:
             )
         # CUDA: merged samples launch over the whole set (count on the device), so a captured graph
         # survives the per-frame change of active samples; CPU: only the active ones
-        width = self._merged_width(control)
         n_sample_slots = m.n_instances * width
         slots = n_sample_slots + m.n_instances * m.n_att
         if slots == 0:
