@@ -128,6 +128,15 @@ class SolverConfig:
     # after P2G only reads them. Same values as prepared_samples. None = per device: CUDA on,
     # CPU off (one thread runs every kernel there; prepared_samples alone decides).
     overlap_prepare: bool | None = None
+    # The body's splats (merged collider samples, from the prepared values, and the attached
+    # vertices) run inside the P2G launch instead of a launch of their own after it: one kernel
+    # boundary less on each substep's chain of dependent launches. P2G has no node masses yet,
+    # so a sample writes every stencil node in the grid rather than only those with garment
+    # mass (about three times the atomics), and clear_sample_stencils zeroes them again after
+    # the node pass (with overlap_prepare on the second stream, before the next preparation).
+    # The node values the node pass reads are the same sums. None = per device: CUDA on, CPU
+    # off (one thread runs the extra atomics there).
+    samples_in_p2g: bool | None = None
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
@@ -171,6 +180,7 @@ class SolverConfig:
             fused_stress=bool(pick(self.fused_stress, True, False)),
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
+            samples_in_p2g=bool(pick(self.samples_in_p2g, True, False)),
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
         )
 
@@ -213,6 +223,7 @@ class MPMSolver:
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
         self._no_vec4 = wp.zeros(0, dtype=wp.vec4, device=self.device)
+        self._no_body_faces = wp.zeros(0, dtype=wp.vec3i, device=self.device)
         self._sample_values = None  # (point, velocity + face count, normal sum) per merged sample slot (prepared_samples)
         # overlap_prepare: the stream the samples are prepared on, and whether a preparation for
         # the next splat is in flight there (run_substeps issues them inside its captures)
@@ -407,10 +418,11 @@ class MPMSolver:
         self._ensure_clean()
         self._accumulators_clean = False
 
-    def transfer_p2g(self, state: State, dt: float):
+    def transfer_p2g(self, state: State, dt: float, control: Control | None = None):
         """Element stress (unless the previous substep's element update left it for this state:
         SolverConfig.fused_stress), then one P2G of the vertices (momentum + in-plane impulse)
-        and the element particles (normal stress, momentum)."""
+        and the element particles (normal stress, momentum); with SolverConfig.samples_in_p2g
+        and a control, the body's splats in the same launch (splat_body does the rest)."""
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         self._clear()
@@ -424,8 +436,47 @@ class MPMSolver:
         inputs = [state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
                   self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
                   m.n_verts, max(m.n_tris, 1), n_vertex_slots]
-        wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
-                  outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
+        particle_threads = (n_vertex_slots + m.n_instances * m.n_tris) * self.lanes
+        attach = self._attachments_in_p2g(control)
+        att = [m.vertex_att, m.att_tri, m.att_bary, m.body_faces, control.body_v] if attach else \
+            [self._no_index, self._no_index, self._no_body_x, self._no_body_faces, self._no_body_x]
+        width = self._p2g_sample_width(control)
+        if width:
+            self._ensure_prepared(control, width)
+            samples = [self.splat_lanes, width, control.n_active, *self._sample_values]
+        else:
+            samples = [1, 1, self._no_index, self._no_body_x, self._no_vec4, self._no_body_x]
+        wp.launch(et.p2g_particles, dim=particle_threads + m.n_instances * width * self.splat_lanes,
+                  inputs=[*inputs, self.lanes, *att, particle_threads, *samples],
+                  outputs=[self.grid_mv, *self._p2g_blocks(), self.att_vw if attach else self._no_vec4,
+                           self.col_vw, self.col_n], device=dev)
+
+    def _attachments_in_p2g(self, control: Control | None) -> bool:
+        return bool(self.config.samples_in_p2g and control is not None and self.model.n_att)
+
+    def _p2g_sample_width(self, control: Control | None) -> int:
+        """Merged sample slots an instance that P2G splats (0: none there, splat_body has them)."""
+        return self._merged_width(control) if (self.config.samples_in_p2g and control is not None) else 0
+
+    def _ensure_prepared(self, control: Control, width: int):
+        """The prepared sample values of this substep: waited for where the second stream
+        prepares them (prepare_next_splat), else computed here in line."""
+        if self._prepare_pending:
+            wp.get_stream(self.device).wait_stream(self._prepare_stream)
+            self._prepare_pending = False
+        else:
+            self._launch_prepare(control, width)
+
+    def _clear_sample_stencils(self, control: Control, stream=None):
+        """After the node pass: zero the collider sums the P2G-side splat left on nodes without
+        mass (samples_in_p2g; the node pass cleared the others)."""
+        width = self._p2g_sample_width(control)
+        if width == 0:
+            return
+        wp.launch(col.clear_sample_stencils, dim=self.model.n_instances * width * self.splat_lanes,
+                  inputs=[control.n_active, self._sample_values[0], self.origin, wp.vec3i(*self.dims), self.dx, width,
+                          self.splat_lanes],
+                  outputs=[self.col_vw, self.col_n], device=self.device, stream=stream)
 
     def _p2g_blocks(self):
         """(flags, list, count) that this substep's P2G marks."""
@@ -444,9 +495,10 @@ class MPMSolver:
             **self._particle_launch,
         )
 
-    def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
+    def grid_update(self, state: State, control: Control | None, dt: float, gravity=None, defer_clear: bool = False):
         """Grid velocity, body collider projection, attachment override (one fused node pass),
-        and the control's body moved by dt.
+        and the control's body moved by dt. With samples_in_p2g the collider sums P2G left on
+        nodes without mass are then cleared, unless defer_clear (prepare_next_splat does it).
 
         The splats (body samples, attached vertices) run first; `grid.update_nodes` then does
         v = p/m + dt g, the collider projection and the attachment override per node, zeroes
@@ -480,6 +532,8 @@ class MPMSolver:
             device=dev,
         )
         self._flag_parity = 1 - self._flag_parity
+        if control is not None and not defer_clear:
+            self._clear_sample_stencils(control)
         self._accumulators_clean = True
 
     def splat_body(self, state: State, control: Control):
@@ -502,18 +556,16 @@ class MPMSolver:
             )
         # CUDA: merged samples launch over the whole set (count on the device), so a captured graph
         # survives the per-frame change of active samples; CPU: only the active ones
+        if self._p2g_sample_width(control):
+            width, merged = 0, False  # P2G splatted them (samples_in_p2g)
         n_sample_slots = m.n_instances * width
-        slots = n_sample_slots + m.n_instances * m.n_att
+        slots = n_sample_slots + (0 if self._attachments_in_p2g(control) else m.n_instances * m.n_att)
         if slots == 0:
             return
         none_i = self._no_index
         prepared = merged and (self.config.prepared_samples or self.config.overlap_prepare)
         if prepared:
-            if self._prepare_pending:  # prepared on the second stream (prepare_next_splat)
-                wp.get_stream(dev).wait_stream(self._prepare_stream)
-                self._prepare_pending = False
-            else:
-                self._launch_prepare(control, width)
+            self._ensure_prepared(control, width)  # prepared on the second stream (prepare_next_splat), or now
         sample_p, sample_vk, sample_n = self._sample_values if prepared else (self._no_body_x, self._no_vec4, self._no_body_x)
         wp.launch(
             col.splat_body,
@@ -553,16 +605,20 @@ class MPMSolver:
             **self._particle_launch,
         )
 
-    def prepare_next_splat(self, control: Control | None):
+    def prepare_next_splat(self, control: Control | None, after_node_pass: bool = True):
         """overlap_prepare: prepare the next splat's samples on the second stream, after everything
         issued so far on this one (the node pass that moved the body to where that splat reads it).
-        The next splat_body waits for it; the work in between runs beside it."""
+        The next splat (splat_body, or P2G with samples_in_p2g) waits for it; the work in between
+        runs beside it. after_node_pass: first clear the sums of the samples P2G splatted (the
+        node pass deferred it: grid_update's defer_clear)."""
         if self._prepare_stream is None or control is None:
             return
         width = self._merged_width(control)
         if width == 0:
             return
         self._prepare_stream.wait_stream(wp.get_stream(self.device))
+        if after_node_pass:
+            self._clear_sample_stencils(control, stream=self._prepare_stream)
         self._launch_prepare(control, width, stream=self._prepare_stream)
         self._prepare_pending = True
 
@@ -614,8 +670,8 @@ class MPMSolver:
             self.fit_grid(state_in)
         elif self.substeps_since_recenter >= self.recenter_every:
             self.recenter(state_in)
-        self.transfer_p2g(state_in, dt)
-        self.grid_update(state_in, control, dt)
+        self.transfer_p2g(state_in, dt, control)
+        self.grid_update(state_in, control, dt, defer_clear=prepare_next)
         if prepare_next:
             self.prepare_next_splat(control)
         self.transfer_g2p(state_in, state_out, control, dt)
@@ -662,7 +718,7 @@ class MPMSolver:
                 with wp.ScopedCapture(device=self.device) as cap:
                     a, b = s0, s1
                     if overlap:
-                        self.prepare_next_splat(control)  # the first splat's, beside the re-centring and P2G
+                        self.prepare_next_splat(control, after_node_pass=False)  # the first splat's, beside the re-centring
                     for i in range(k):
                         self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k)
                         a, b = b, a

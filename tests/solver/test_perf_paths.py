@@ -226,10 +226,10 @@ def _selection_run(monkeypatch):
             rec["reach"].append(float(gap.max(initial=0.0)) / radius)
         rec["touched"].append(np.zeros(samples.size, dtype=bool))
 
-    def update_and_record(self, state, control, dt, gravity=None):
+    def update_and_record(self, state, control, dt, gravity=None, defer_clear=False):
         if control is not None and rec["touched"]:
             rec["touched"][-1] |= _touched_samples(self, control)
-        return update(self, state, control, dt, gravity)
+        return update(self, state, control, dt, gravity, defer_clear)
 
     monkeypatch.setattr(fdm.FrameDevice, "select", select_and_record)
     monkeypatch.setattr(sm.MPMSolver, "grid_update", update_and_record)
@@ -356,6 +356,28 @@ def test_prepared_samples_give_the_same_motion():
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_body_splats_inside_p2g_give_the_same_motion():
+    """samples_in_p2g: the collider samples splat inside P2G on every stencil node (no node mass
+    exists yet), the attached vertices with their own scatter, and the sums left on nodes without
+    mass are cleared after the node pass. A body that moves (a sphere rising into a sheet pinned
+    to it) makes stale sums matter: a node that gains mass later would add the body where it
+    was. Same motion as the splat after P2G."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    top = int(np.argmax(sv[sf].mean(axis=1)[:, 1]))
+    pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
+    attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
+    frames = np.stack([sv + np.array([0.01 * i, 0.03 * i, 0.0]) for i in range(5)]).astype(np.float32)
+    runs = [simulate_garment(v, f, attachment, sf, frames, 25.0, CLOTH, 0.025, 20,
+                             config=SolverConfig(margin_cells=4, samples_in_p2g=on, stencil_lanes=lanes, splat_lanes=9))
+            for on, lanes in ((False, 1), (True, 1), (True, 8))]
+    assert all(r.success.all() for r in runs)
+    lift = runs[0].positions[:, -1, :, 1] - runs[0].positions[:, 0, :, 1]
+    assert lift.min() > 0.05  # the sphere carried the sheet up
+    for r in runs[1:]:  # on the CPU each node's sums come in the same order either way
+        np.testing.assert_array_equal(r.positions, runs[0].positions)
 
 
 @pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(gather_block=3),
