@@ -494,8 +494,10 @@ def clear_sample_stencils(
 ):
     """Zero the collider sums on every stencil node of the prepared samples (slot = b x n_samples
     + sample, `lanes` threads a slot): after a splat with massed_only = 0 the node pass has read
-    the massed nodes, and this leaves the rest clean for the next splat. Plain stores: racing
-    writers all write zero."""
+    (and cleared) the massed nodes, and this leaves the rest clean for the next splat. A node is
+    read first and written only if its weight is not zero: a node lies in the stencils of about
+    eight samples, and plain stores to every one cost 25.6 us a launch on an H200 (2026-12-21),
+    twice the splat's. Racing writers all write zero."""
     tid = wp.tid()
     slot = tid // lanes
     lane = tid - slot * lanes
@@ -508,8 +510,9 @@ def clear_sample_stencils(
         o = stencil_offset(q)
         n = node_index(b, base, o[0], o[1], o[2], dims)
         if n >= 0:
-            col_vw[n] = wp.vec4(0.0)
-            col_n[n] = wp.vec4(0.0)
+            if col_vw[n][3] != 0.0:
+                col_vw[n] = wp.vec4(0.0)
+                col_n[n] = wp.vec4(0.0)
 
 
 @wp.func

@@ -134,9 +134,11 @@ class SolverConfig:
     # so a sample writes every stencil node in the grid rather than only those with garment
     # mass (about three times the atomics), and clear_sample_stencils zeroes them again after
     # the node pass (with overlap_prepare on the second stream, before the next preparation).
-    # The node values the node pass reads are the same sums. None = per device: CUDA on, CPU
-    # off (one thread runs the extra atomics there).
-    samples_in_p2g: bool | None = None
+    # The node values the node pass reads are the same sums. Off: on an H200 (2026-12-21) it made
+    # the substep loop 21.1 -> 30.9 ms a frame, the clear with plain stores to every stencil node
+    # taking 25.6 us a launch and, with the preparation, more than the G2P and element update it
+    # runs beside; the clear now reads first and writes only non-zero nodes (to be measured).
+    samples_in_p2g: bool = False
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
@@ -180,7 +182,6 @@ class SolverConfig:
             fused_stress=bool(pick(self.fused_stress, True, False)),
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
-            samples_in_p2g=bool(pick(self.samples_in_p2g, True, False)),
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
         )
 
