@@ -139,6 +139,14 @@ class SolverConfig:
     # taking 25.6 us a launch and, with the preparation, more than the G2P and element update it
     # runs beside; the clear now reads first and writes only non-zero nodes (to be measured).
     samples_in_p2g: bool = False
+    # G2P and the element update in one launch (kernels.g2p_and_update_elements): the element
+    # threads gather their grid velocity gradient while the vertex threads run G2P, then wait
+    # for their own three vertices through per-vertex ready flags (release/acquire), instead of
+    # the whole G2P and a kernel boundary. Needs every thread resident at once, so it runs only
+    # where the particles fit 256 threads a multiprocessor (any register count allows that); a
+    # larger garment gets the two launches. CUDA, gather_block 1 only. None = per device: CUDA on
+    # (to be measured), CPU off (there threads run in launch order: the same results).
+    fused_g2p_elements: bool | None = None
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
@@ -183,6 +191,7 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
+            fused_g2p_elements=bool(pick(self.fused_g2p_elements, True, False)) and self.gather_block == 1,
         )
 
 
@@ -236,6 +245,13 @@ class MPMSolver:
         self.bounds_hi = wp.zeros((b, 3), dtype=float, device=self.device)
         self.fault = wp.zeros(b, dtype=int, device=self.device)
         self.vertex_force = wp.zeros(b * model.n_verts, dtype=wp.vec4, device=self.device)  # xyz force, w unused (vector atomics)
+        # fused_g2p_elements: per-vertex ready flags, two arrays used by alternate substeps (each
+        # launch zeroes the other's); only where every thread of the launch can be resident
+        n_threads = b * (model.n_verts + model.n_tris)
+        resident = n_threads <= 256 * wp.get_device(self.device).sm_count if cuda else True
+        self._fuse_g2p = bool(self.config.fused_g2p_elements and model.n_tris and resident)
+        self.vertex_ready = [wp.zeros(b * model.n_verts if self._fuse_g2p else 0, dtype=int, device=self.device) for _ in range(2)]
+        self._ready_parity_used = None
         self.normal_stress = wp.zeros(b * model.n_tris, dtype=wp.vec3, device=self.device)
         self.elem_grad = wp.zeros(b * model.n_tris, dtype=wp.mat33, device=self.device)  # FEM velocity gradient (element P2G)
         self.dims = (0, 0, 0)
@@ -636,6 +652,25 @@ class MPMSolver:
         # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
         # its threads (32 blocks at most)
         block = {"block_dim": 128} if lanes > 1 else self._particle_launch
+        if self._fuse_g2p:
+            p = self._flag_parity
+            if self._ready_parity_used == p:  # two launches without a node pass between: flags of the last one still set
+                self.vertex_ready[p].zero_()
+            self._ready_parity_used = p
+            wp.launch(
+                k.g2p_and_update_elements,
+                dim=m.n_instances * (m.n_verts + m.n_tris),
+                inputs=[state_in.x, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts, int(follow), m.vertex_att, m.att_tri,
+                        m.att_bary, m.att_offset, m.body_faces, body_x, body_v, int(fused), m.n_instances * m.n_verts, m.faces,
+                        state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic, m.n_tris, m.elem_volume,
+                        m.mu, m.lam, int(self.config.element_momentum), int(fused), 1],
+                outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force, self.vertex_ready[p],
+                         self.vertex_ready[1 - p], state_out.elem_x, state_out.elem_v, state_out.d3, self.normal_stress, self.elem_grad],
+                device=dev,
+                **self._particle_launch,
+            )
+            self._stress_of = state_out if fused else None
+            return
         wp.launch(
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),
@@ -654,7 +689,8 @@ class MPMSolver:
                     self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
                     int(self.config.element_momentum), int(fused),
                 ],
-                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
+                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad,
+                         self._no_index],
                 device=dev,
                 **block,
             )
@@ -735,6 +771,8 @@ class MPMSolver:
         self.substeps_since_recenter = k
         # the host side as the chunk's last substep leaves it (a replay does not run step())
         self._flag_parity = (p0 + k) % 2
+        if self._fuse_g2p and k:
+            self._ready_parity_used = self._flag_parity  # the chunk's last G2P launch flagged that array
         self._stress_of = (s1 if k % 2 else s0) if self.config.fused_stress else None
         self._accumulators_clean = True
 

@@ -33,15 +33,16 @@ def test_cuda_matches_cpu():
                                     dict(prepared_samples=True, overlap_prepare=False), dict(overlap_prepare=False),
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
                                     dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
-                                    dict(first_box_headroom=1.0), dict(samples_in_p2g=True)])
+                                    dict(first_box_headroom=1.0), dict(samples_in_p2g=True),
+                                    dict(fused_g2p_elements=False)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
     gathers, a separate element-stress launch, 9 threads a particle in P2G instead of 8, a
     re-centring every 10 substeps instead of 40,
     collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
-    frame, the CPU's growth factor, a first box without headroom, the body's splats inside P2G)
-    move the cloth as the CUDA
+    frame, the CPU's growth factor, a first box without headroom, the body's splats inside P2G,
+    G2P and the element update in two launches) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
@@ -56,7 +57,7 @@ def test_cuda_fast_paths_keep_the_motion(option):
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
 @pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False), dict(overlap_prepare=False),
-                                    dict(samples_in_p2g=True)])
+                                    dict(samples_in_p2g=True), dict(fused_g2p_elements=False)])
 def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
     """A chunk of an odd number of substeps ends on the other flag/list parity (and, with
     fused_stress, the CUDA default, on the other state): replayed graphs must pick up where the last one left off,
@@ -93,7 +94,7 @@ def test_cuda_samples_prepared_beside_the_substeps_follow_a_moving_body():
     cfg = dict(margin_cells=4, recenter_every=5)
     runs = [simulate_garment(*args, device="cuda:0", config=SolverConfig(**cfg, **extra))
             for extra in (dict(), dict(overlap_prepare=False, prepared_samples=True), dict(cuda_graphs=False),
-                          dict(samples_in_p2g=True), dict(samples_in_p2g=True, cuda_graphs=False))]
+                          dict(samples_in_p2g=True), dict(samples_in_p2g=True, cuda_graphs=False), dict(fused_g2p_elements=False))]
     assert all(r.success.all() for r in runs)
     assert runs[0].timing["graph_captures"] > 0
     lift = runs[1].positions[:, -1, :, 1] - runs[1].positions[:, 0, :, 1]

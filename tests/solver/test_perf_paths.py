@@ -348,6 +348,27 @@ def test_stress_computed_in_the_element_update_gives_the_same_motion():
     np.testing.assert_array_equal(a.final_d3, b.final_d3)
 
 
+def test_g2p_and_element_update_in_one_launch_give_the_same_motion():
+    """fused_g2p_elements: the element threads read their vertices' G2P results from the same
+    launch (on the CPU all vertex threads run first; on CUDA they wait for per-vertex flags): the
+    motion of the two launches, with and without the element stress computed in the update, for
+    an anisotropic and an isotropic instance and a corner pinned to a moving sphere."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    top = int(np.argmax(sv[sf].mean(axis=1)[:, 1]))
+    pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
+    attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
+    frames = np.stack([sv + np.array([0.01 * i, 0.02 * i, 0.0]) for i in range(5)]).astype(np.float32)
+    for fused_stress in (False, True):
+        a, b = (simulate_garment(v, f, attachment, sf, frames, 25.0, [CLOTH, CLOTH.replace(isotropic=True)], 0.025, 20,
+                                 config=SolverConfig(margin_cells=4, fused_g2p_elements=fused, fused_stress=fused_stress))
+                for fused in (False, True))
+        assert a.success.all() and b.success.all()
+        assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.final_d3, b.final_d3)
+
+
 def test_prepared_samples_give_the_same_motion():
     """prepared_samples: each merged collider sample's point, velocity and normal sum computed
     once a substep, then splatted, gives the motion of the splat that sums them per lane."""
