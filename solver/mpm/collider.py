@@ -12,8 +12,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .kernels import (atomic_add_vec4, bspline_weights, face_interpolate, node_index, stencil_base, stencil_node, stencil_offset,
-                      surface_velocity, xyz, xyzw)
+from .kernels import atomic_add_vec4, bspline_weights, face_interpolate, stencil_base, stencil_node, surface_velocity, xyz, xyzw
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -447,13 +446,9 @@ def splat_prepared_sample(
     grid_mv: wp.array(dtype=wp.vec4),
     col_vw: wp.array(dtype=wp.vec4),
     col_n: wp.array(dtype=wp.vec4),
-    massed_only: int,
 ):
     """splat_merged_sample from prepare_samples' per-sample values (SolverConfig.prepared_samples):
-    the lanes of a sample read them instead of each summing the face normals again. massed_only
-    = 0 (SolverConfig.samples_in_p2g: the splat runs inside P2G, before the node masses exist)
-    writes every stencil node inside the grid; clear_sample_stencils zeroes them after the node
-    pass, as update_nodes does only for nodes with mass."""
+    the lanes of a sample read them instead of each summing the face normals again."""
     b = slot // n_samples
     a = slot - b * n_samples
     if a >= n_active[0]:
@@ -470,49 +465,11 @@ def splat_prepared_sample(
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
         n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
-        massed = True
-        if massed_only != 0:
-            # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
-            massed = grid_mv[wp.max(n, 0)][3] > 0.0
-        if massed and n >= 0:
+        # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
+        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if mult > 0.0:
                 atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
                 atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
-
-
-@wp.kernel
-def clear_sample_stencils(
-    n_active: wp.array(dtype=int),
-    sample_p: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    n_samples: int,
-    lanes: int,
-    col_vw: wp.array(dtype=wp.vec4),
-    col_n: wp.array(dtype=wp.vec4),
-):
-    """Zero the collider sums on every stencil node of the prepared samples (slot = b x n_samples
-    + sample, `lanes` threads a slot): after a splat with massed_only = 0 the node pass has read
-    (and cleared) the massed nodes, and this leaves the rest clean for the next splat. A node is
-    read first and written only if its weight is not zero: a node lies in the stencils of about
-    eight samples, and plain stores to every one cost 25.6 us a launch on an H200 (2026-12-21),
-    twice the splat's. Racing writers all write zero."""
-    tid = wp.tid()
-    slot = tid // lanes
-    lane = tid - slot * lanes
-    b = slot // n_samples
-    a = slot - b * n_samples
-    if a >= n_active[0]:
-        return
-    base = stencil_base((sample_p[a] - origin[b]) / dx)
-    for q in range(lane, 27, lanes):
-        o = stencil_offset(q)
-        n = node_index(b, base, o[0], o[1], o[2], dims)
-        if n >= 0:
-            if col_vw[n][3] != 0.0:
-                col_vw[n] = wp.vec4(0.0)
-                col_n[n] = wp.vec4(0.0)
 
 
 @wp.func
@@ -594,7 +551,7 @@ def splat_body(
     lane = tid - slot * lanes
     if slot < n_sample_slots and prepared != 0:
         splat_prepared_sample(slot, lane, lanes, n_active, sample_p, sample_vk, sample_n, origin, dims, dx, n_samples, grid_mv,
-                              col_vw, col_n, 1)
+                              col_vw, col_n)
     elif slot < n_sample_slots:
         splat_merged_sample(slot, lane, lanes, sample_face, sample_bary, group_start, group_faces, active, n_active, body_faces,
                             body_x, body_v, origin, dims, dx, n_samples, grid_mv, col_vw, col_n)

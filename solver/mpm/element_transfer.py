@@ -4,9 +4,7 @@ optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.eleme
 
 import warp as wp
 
-from .collider import splat_prepared_sample
-from .kernels import (APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, surface_velocity, xyz,
-                      xyzw)
+from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyz, xyzw
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -29,13 +27,8 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
                    affine: wp.array(dtype=wp.mat33), mass: wp.array(dtype=float), force: wp.array(dtype=wp.vec4),
                    origin: wp.array(dtype=wp.vec3), dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_verts: int,
                    grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int), block_list: wp.array(dtype=int),
-                   block_count: wp.array(dtype=int), vertex_att: wp.array(dtype=int), att_tri: wp.array(dtype=int),
-                   att_bary: wp.array(dtype=wp.vec3), body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtype=wp.vec3),
-                   att_vw: wp.array(dtype=wp.vec4)):
-    """This lane's stencil nodes of vertex p: w (m (v + C dpos) + dt f) and w m. With a non-empty
-    att_vw (SolverConfig.samples_in_p2g), an attached vertex also adds its attachment splat
-    (collider.splat_attached_vertex) on the same nodes: w m times its body point's velocity, and
-    w m."""
+                   block_count: wp.array(dtype=int)):
+    """This lane's stencil nodes of vertex p: w (m (v + C dpos) + dt f) and w m."""
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
     base = stencil_base(local)
@@ -45,19 +38,11 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     impulse = dt * xyz(force[p])
     vp = v[p]
     cp = affine[p]
-    a = int(-1)
-    v_att = wp.vec3(0.0)
-    if att_vw.shape[0] > 0:
-        a = vertex_att[p - b * n_verts]
-        if a >= 0:
-            v_att = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
     mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
         if n >= 0:
             atomic_add_vec4(grid_mv, n, xyzw(vertex_node_momentum(w, m, vp, cp, dpos, impulse), w * m))
-            if a >= 0:
-                atomic_add_vec4(att_vw, n, xyzw((w * m) * v_att, w * m))
 
 
 @wp.func
@@ -119,49 +104,22 @@ def p2g_particles(
     n_tris: int,
     n_vertex_slots: int,
     lanes: int,
-    vertex_att: wp.array(dtype=int),
-    att_tri: wp.array(dtype=int),
-    att_bary: wp.array(dtype=wp.vec3),
-    body_faces: wp.array(dtype=wp.vec3i),
-    body_v: wp.array(dtype=wp.vec3),
-    sample_threads_from: int,
-    sample_lanes: int,
-    n_samples: int,
-    n_active: wp.array(dtype=int),
-    sample_p: wp.array(dtype=wp.vec3),
-    sample_vk: wp.array(dtype=wp.vec4),
-    sample_n: wp.array(dtype=wp.vec3),
     grid_mv: wp.array(dtype=wp.vec4),
     block_flags: wp.array(dtype=int),
     block_list: wp.array(dtype=int),
     block_count: wp.array(dtype=int),
-    att_vw: wp.array(dtype=wp.vec4),
-    col_vw: wp.array(dtype=wp.vec4),
-    col_n: wp.array(dtype=wp.vec4),
 ):
     """Slots 0 .. n_vertex_slots-1 (= B*V) are the vertices, the rest the elements (B*T); `lanes`
     threads share a slot's 27-node scatter (kernels.py). grid_mv: momentum xyz, mass w; the node
     blocks written are flagged in block_flags (and listed, with SolverConfig.block_list). One launch for both kinds: one kernel boundary
     less per substep, and on the CPU the same order of sums as the vertex pass before the element
-    pass.
-
-    SolverConfig.samples_in_p2g: the body's splats run in this launch too. Threads from
-    sample_threads_from on (sample_lanes a slot, slot = b x n_samples + sample) splat the
-    prepared collider samples on every stencil node (no node mass exists yet to test), and the
-    attached vertices add their attachment splat (non-empty att_vw); empty arrays and
-    sample_threads_from past the launch turn both off."""
+    pass."""
     tid = wp.tid()
-    if tid >= sample_threads_from:
-        u = tid - sample_threads_from
-        s = u // sample_lanes
-        splat_prepared_sample(s, u - s * sample_lanes, sample_lanes, n_active, sample_p, sample_vk, sample_n, origin, dims, dx, n_samples,
-                              grid_mv, col_vw, col_n, 0)
-        return
     slot = tid // lanes
     lane = tid - slot * lanes
     if slot < n_vertex_slots:
         scatter_vertex(slot, lane, lanes, x, v, affine, vertex_mass, vertex_force, origin, dims, block_dims, dx, dt, n_verts,
-                       grid_mv, block_flags, block_list, block_count, vertex_att, att_tri, att_bary, body_faces, body_v, att_vw)
+                       grid_mv, block_flags, block_list, block_count)
     else:
         scatter_element(slot - n_vertex_slots, lane, lanes, elem_x, elem_v, elem_mass, elem_grad, d3, normal_stress,
                         carry_momentum, origin, dims, block_dims, dx, dt, n_tris, grid_mv, block_flags, block_list,

@@ -135,57 +135,6 @@ def warp_max(value: float) -> float:
     ...
 
 
-# Per-vertex ready flags between the two halves of the fused G2P + element launch
-# (MPMSolver.fused_g2p_elements): a vertex thread publishes its G2P result with a release store,
-# an element thread waits for its three vertices with acquire loads and then reads their results
-# from L2 (ld.global.cg), never from a line its SM's L1 may hold from before they were written.
-# CPU: threads run in launch order (every vertex before any element), so no wait is needed.
-_PUBLISH = """
-#if defined(__CUDA_ARCH__)
-    asm volatile("st.release.gpu.global.s32 [%0], %1;" :: "l"(wp::address(flags, i)), "r"(value) : "memory");
-#else
-    *wp::address(flags, i) = value;
-#endif
-"""
-_WAIT_FOR = """
-#if defined(__CUDA_ARCH__)
-    const int* p = wp::address(flags, i);
-    int seen;
-    while (true) {
-        asm volatile("ld.acquire.gpu.global.s32 %0, [%1];" : "=r"(seen) : "l"(p) : "memory");
-        if (seen == value) break;
-        __nanosleep(20);
-    }
-#endif
-"""
-_LOAD_VEC3_L2 = """
-#if defined(__CUDA_ARCH__)
-    const float* p = reinterpret_cast<const float*>(wp::address(buf, i));
-    return wp::vec3(__ldcg(p), __ldcg(p + 1), __ldcg(p + 2));
-#else
-    return *wp::address(buf, i);
-#endif
-"""
-
-
-@wp.func_native(_PUBLISH)
-def publish_flag(flags: wp.array(dtype=int), i: int, value: int):
-    """flags[i] = value, after every earlier write of this thread (release)."""
-    ...
-
-
-@wp.func_native(_WAIT_FOR)
-def wait_for_flag(flags: wp.array(dtype=int), i: int, value: int):
-    """Spin until flags[i] == value (acquire); later reads see what the publisher wrote before."""
-    ...
-
-
-@wp.func_native(_LOAD_VEC3_L2)
-def load_vec3_l2(buf: wp.array(dtype=wp.vec3), i: int) -> wp.vec3:
-    """buf[i] read past the L1 cache (written by another thread of the same launch)."""
-    ...
-
-
 @wp.func
 def xyzw(xyz: wp.vec3, w: float) -> wp.vec4:
     return wp.vec4(xyz[0], xyz[1], xyz[2], w)
@@ -336,53 +285,6 @@ def element_velocity_gradient(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, v0: wp.vec3
 
 
 @wp.func
-def element_forces_at(
-    e: int,
-    i0: int,
-    i1: int,
-    i2: int,
-    x0: wp.vec3,
-    x1: wp.vec3,
-    x2: wp.vec3,
-    v0: wp.vec3,
-    v1: wp.vec3,
-    v2: wp.vec3,
-    d: wp.vec3,
-    rest_inv: wp.array(dtype=wp.mat33),
-    volume: wp.array(dtype=float),
-    mu: wp.array(dtype=float),
-    lam: wp.array(dtype=float),
-    gamma: wp.array(dtype=float),
-    kappa: wp.array(dtype=float),
-    isotropic: wp.array(dtype=int),
-    carry_momentum: int,
-    vertex_force: wp.array(dtype=wp.vec4),
-    normal_stress: wp.array(dtype=wp.vec3),
-    elem_grad: wp.array(dtype=wp.mat33),
-):
-    """Element e (vertices i0, i1, i2 at x0, x1, x2 moving at v0, v1, v2; normal column d):
-    in-plane stress -> Lagrangian vertex forces (added to vertex_force); normal column -> element
-    stress for the grid; with carry_momentum, the element's FEM velocity gradient for its APIC
-    transfer (computed here once, not by each thread that shares the element's scatter)."""
-    fh = element_frame(x0, x1, x2, d) * rest_inv[e]
-    p = wp.mat33(0.0)
-    if isotropic[e] != 0:
-        p = fixed_corotated_pk1(fh, mu[e], lam[e])
-    else:
-        p = anisotropic_pk1(fh, mu[e], lam[e], gamma[e], kappa[e])
-    # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
-    g = volume[e] * p * wp.transpose(rest_inv[e])
-    f1 = -col(g, 0)
-    f2 = -col(g, 1)
-    atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
-    atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
-    atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
-    normal_stress[e] = col(g, 2)
-    if carry_momentum != 0:
-        elem_grad[e] = element_velocity_gradient(x0, x1, x2, v0, v1, v2)
-
-
-@wp.func
 def element_forces(
     e: int,
     i0: int,
@@ -403,9 +305,26 @@ def element_forces(
     normal_stress: wp.array(dtype=wp.vec3),
     elem_grad: wp.array(dtype=wp.mat33),
 ):
-    """element_forces_at with the vertices read from x and v."""
-    element_forces_at(e, i0, i1, i2, x[i0], x[i1], x[i2], v[i0], v[i1], v[i2], d, rest_inv, volume, mu, lam, gamma, kappa, isotropic,
-                      carry_momentum, vertex_force, normal_stress, elem_grad)
+    """Element e (vertices i0, i1, i2 at x, normal column d): in-plane stress -> Lagrangian vertex
+    forces (added to vertex_force); normal column -> element stress for the grid; with
+    carry_momentum, the element's FEM velocity gradient for its APIC transfer (computed here once,
+    not by each thread that shares the element's scatter)."""
+    fh = element_frame(x[i0], x[i1], x[i2], d) * rest_inv[e]
+    p = wp.mat33(0.0)
+    if isotropic[e] != 0:
+        p = fixed_corotated_pk1(fh, mu[e], lam[e])
+    else:
+        p = anisotropic_pk1(fh, mu[e], lam[e], gamma[e], kappa[e])
+    # dPsi/dD for D = [d1 d2 d3], Psi = V psi(D R0^-1)
+    g = volume[e] * p * wp.transpose(rest_inv[e])
+    f1 = -col(g, 0)
+    f2 = -col(g, 1)
+    atomic_add_vec4(vertex_force, i1, xyzw(f1, 0.0))
+    atomic_add_vec4(vertex_force, i2, xyzw(f2, 0.0))
+    atomic_add_vec4(vertex_force, i0, xyzw(-(f1 + f2), 0.0))
+    normal_stress[e] = col(g, 2)
+    if carry_momentum != 0:
+        elem_grad[e] = element_velocity_gradient(x[i0], x[i1], x[i2], v[i0], v[i1], v[i2])
 
 
 @wp.kernel
@@ -596,65 +515,6 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
     return v, c, outside
 
 
-@wp.func
-def g2p_vertex(
-    p: int,
-    lane: int,
-    lanes: int,
-    x: wp.array(dtype=wp.vec3),
-    grid_v: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    dt: float,
-    v_max: float,
-    n_verts: int,
-    follow_body: int,
-    vertex_att: wp.array(dtype=int),
-    att_tri: wp.array(dtype=int),
-    att_bary: wp.array(dtype=wp.vec3),
-    att_offset: wp.array(dtype=float),
-    body_faces: wp.array(dtype=wp.vec3i),
-    body_x: wp.array(dtype=wp.vec3),
-    body_v: wp.array(dtype=wp.vec3),
-    clear_force: int,
-    x_out: wp.array(dtype=wp.vec3),
-    v_out: wp.array(dtype=wp.vec3),
-    affine_out: wp.array(dtype=wp.mat33),
-    fault: wp.array(dtype=int),
-    vertex_force: wp.array(dtype=wp.vec4),
-):
-    """g2p_vertices for vertex p (this lane's share; lane 0 writes)."""
-    b = p // n_verts
-    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
-    if lane == 0:
-        if outside != 0:
-            wp.atomic_or(fault, b, 4)
-        speed = wp.length(v)
-        x_new = x[p]
-        if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
-            wp.atomic_or(fault, b, 1)
-            v = wp.vec3(0.0)
-            c = wp.mat33(0.0)
-        else:
-            if speed > v_max:
-                # Keep the particle inside its B-spline support; counts as a CFL violation.
-                wp.atomic_or(fault, b, 2)
-                v = v * (v_max / speed)
-                c = wp.mat33(0.0)
-            x_new = x[p] + dt * v
-        if follow_body != 0:
-            a = vertex_att[p - b * n_verts]
-            if a >= 0:
-                x_new = attached_position(body_faces, body_x, att_tri[a], att_bary[a], att_offset[a])
-                v = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
-        x_out[p] = x_new
-        v_out[p] = v
-        affine_out[p] = c
-        if clear_force != 0:
-            vertex_force[p] = wp.vec4(0.0)  # this substep's P2G used it; update_elements adds the next
-
-
 @wp.kernel
 def g2p_vertices(
     x: wp.array(dtype=wp.vec3),
@@ -691,111 +551,35 @@ def g2p_vertices(
     with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
     writes the vertex."""
     p, lane = wp.tid()
-    g2p_vertex(p, lane, lanes, x, grid_v, origin, dims, dx, dt, v_max, n_verts, follow_body, vertex_att, att_tri, att_bary, att_offset,
-               body_faces, body_x, body_v, clear_force, x_out, v_out, affine_out, fault, vertex_force)
-
-
-@wp.func
-def update_element(
-    e: int,
-    lane: int,
-    lanes: int,
-    x_new: wp.array(dtype=wp.vec3),
-    v_new: wp.array(dtype=wp.vec3),
-    faces: wp.array(dtype=wp.vec3i),
-    elem_x: wp.array(dtype=wp.vec3),
-    d3: wp.array(dtype=wp.vec3),
-    rest_inv: wp.array(dtype=wp.mat33),
-    gamma: wp.array(dtype=float),
-    kappa: wp.array(dtype=float),
-    friction: wp.array(dtype=float),
-    isotropic: wp.array(dtype=int),
-    grid_v: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    dt: float,
-    n_verts: int,
-    n_tris: int,
-    volume: wp.array(dtype=float),
-    mu: wp.array(dtype=float),
-    lam: wp.array(dtype=float),
-    carry_momentum: int,
-    stress_next: int,
-    vertex_ready: wp.array(dtype=int),
-    ready_value: int,
-    elem_x_out: wp.array(dtype=wp.vec3),
-    elem_v_out: wp.array(dtype=wp.vec3),
-    d3_out: wp.array(dtype=wp.vec3),
-    vertex_force: wp.array(dtype=wp.vec4),
-    normal_stress: wp.array(dtype=wp.vec3),
-    elem_grad: wp.array(dtype=wp.mat33),
-):
-    """update_elements for element e (this lane's share; lane 0 writes). With a non-empty
-    vertex_ready (the fused launch), the element's grid gather runs first, then it waits until
-    its three vertices' G2P results are published (vertex_ready == ready_value) and reads them
-    from L2."""
-    b = e // n_tris
-    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
-    if lane == 0:
-        f = faces[e - b * n_tris]
-        i0 = b * n_verts + f[0]
-        i1 = b * n_verts + f[1]
-        i2 = b * n_verts + f[2]
-        x0 = wp.vec3(0.0)
-        x1 = wp.vec3(0.0)
-        x2 = wp.vec3(0.0)
-        v0 = wp.vec3(0.0)
-        v1 = wp.vec3(0.0)
-        v2 = wp.vec3(0.0)
-        if vertex_ready.shape[0] > 0:
-            wait_for_flag(vertex_ready, i0, ready_value)
-            wait_for_flag(vertex_ready, i1, ready_value)
-            wait_for_flag(vertex_ready, i2, ready_value)
-            x0 = load_vec3_l2(x_new, i0)
-            x1 = load_vec3_l2(x_new, i1)
-            x2 = load_vec3_l2(x_new, i2)
-            v0 = load_vec3_l2(v_new, i0)
-            v1 = load_vec3_l2(v_new, i1)
-            v2 = load_vec3_l2(v_new, i2)
-        else:
-            x0 = x_new[i0]
-            x1 = x_new[i1]
-            x2 = x_new[i2]
-            v0 = v_new[i0]
-            v1 = v_new[i1]
-            v2 = v_new[i2]
-        d = d3[e] + dt * (grad_v * d3[e])
-        elem_x_out[e] = (x0 + x1 + x2) / 3.0
-        elem_v_out[e] = (v0 + v1 + v2) / 3.0
-        if isotropic[e] == 0:
-            fh = element_frame(x0, x1, x2, d) * rest_inv[e]
-            q = gram_schmidt_q(fh)
-            r = wp.transpose(q) * fh
-            r13 = r[0, 2]
-            r23 = r[1, 2]
-            r33 = r[2, 2]
-            if r33 > 1.0:
-                # Separation: the layer is free to open, no tension along the normal, no shear.
-                r33 = 1.0
-                r13 = 0.0
-                r23 = 0.0
-            else:
-                # Friction cone: shear traction gamma |r_s| bounded by c_f times the normal traction.
-                shear = gamma[e] * wp.sqrt(r13 * r13 + r23 * r23)
-                bound = friction[e] * kappa[e] * (1.0 - r33) * (1.0 - r33)
-                if shear > bound:
-                    s = bound / shear
-                    r13 = r13 * s
-                    r23 = r23 * s
-            d = q * wp.vec3(r13, r23, r33)
-        if not wp.isfinite(d[0] + d[1] + d[2]):
-            d = d3[e]
-        d3_out[e] = d
-        if stress_next != 0:
-            # the next substep's element stress, from this element's new state (one launch less)
-            element_forces_at(e, i0, i1, i2, x0, x1, x2, v0, v1, v2, d, rest_inv, volume, mu, lam, gamma, kappa, isotropic,
-                              carry_momentum, vertex_force, normal_stress, elem_grad)
+    b = p // n_verts
+    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
+    if lane != 0:
+        return
+    if outside != 0:
+        wp.atomic_or(fault, b, 4)
+    speed = wp.length(v)
+    x_new = x[p]
+    if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
+        wp.atomic_or(fault, b, 1)
+        v = wp.vec3(0.0)
+        c = wp.mat33(0.0)
+    else:
+        if speed > v_max:
+            # Keep the particle inside its B-spline support; counts as a CFL violation.
+            wp.atomic_or(fault, b, 2)
+            v = v * (v_max / speed)
+            c = wp.mat33(0.0)
+        x_new = x[p] + dt * v
+    if follow_body != 0:
+        a = vertex_att[p - b * n_verts]
+        if a >= 0:
+            x_new = attached_position(body_faces, body_x, att_tri[a], att_bary[a], att_offset[a])
+            v = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
+    x_out[p] = x_new
+    v_out[p] = v
+    affine_out[p] = c
+    if clear_force != 0:
+        vertex_force[p] = wp.vec4(0.0)  # this substep's P2G used it; update_elements adds the next
 
 
 @wp.kernel
@@ -829,81 +613,50 @@ def update_elements(
     vertex_force: wp.array(dtype=wp.vec4),
     normal_stress: wp.array(dtype=wp.vec3),
     elem_grad: wp.array(dtype=wp.mat33),
-    no_flags: wp.array(dtype=int),
 ):
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
     With stress_next, then element_forces of the new state (g2p_vertices zeroed vertex_force).
-    Launched like g2p_vertices (lanes threads an element, lane 0 writes). no_flags: empty."""
+    Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
     e, lane = wp.tid()
-    update_element(e, lane, lanes, x_new, v_new, faces, elem_x, d3, rest_inv, gamma, kappa, friction, isotropic, grid_v, origin, dims,
-                   dx, dt, n_verts, n_tris, volume, mu, lam, carry_momentum, stress_next, no_flags, 0, elem_x_out, elem_v_out, d3_out,
-                   vertex_force, normal_stress, elem_grad)
-
-
-@wp.kernel
-def g2p_and_update_elements(
-    x: wp.array(dtype=wp.vec3),
-    grid_v: wp.array(dtype=wp.vec3),
-    origin: wp.array(dtype=wp.vec3),
-    dims: wp.vec3i,
-    dx: float,
-    dt: float,
-    v_max: float,
-    n_verts: int,
-    follow_body: int,
-    vertex_att: wp.array(dtype=int),
-    att_tri: wp.array(dtype=int),
-    att_bary: wp.array(dtype=wp.vec3),
-    att_offset: wp.array(dtype=float),
-    body_faces: wp.array(dtype=wp.vec3i),
-    body_x: wp.array(dtype=wp.vec3),
-    body_v: wp.array(dtype=wp.vec3),
-    clear_force: int,
-    n_vertex_slots: int,
-    faces: wp.array(dtype=wp.vec3i),
-    elem_x: wp.array(dtype=wp.vec3),
-    d3: wp.array(dtype=wp.vec3),
-    rest_inv: wp.array(dtype=wp.mat33),
-    gamma: wp.array(dtype=float),
-    kappa: wp.array(dtype=float),
-    friction: wp.array(dtype=float),
-    isotropic: wp.array(dtype=int),
-    n_tris: int,
-    volume: wp.array(dtype=float),
-    mu: wp.array(dtype=float),
-    lam: wp.array(dtype=float),
-    carry_momentum: int,
-    stress_next: int,
-    ready_value: int,
-    x_out: wp.array(dtype=wp.vec3),
-    v_out: wp.array(dtype=wp.vec3),
-    affine_out: wp.array(dtype=wp.mat33),
-    fault: wp.array(dtype=int),
-    vertex_force: wp.array(dtype=wp.vec4),
-    vertex_ready: wp.array(dtype=int),
-    stale_ready: wp.array(dtype=int),
-    elem_x_out: wp.array(dtype=wp.vec3),
-    elem_v_out: wp.array(dtype=wp.vec3),
-    d3_out: wp.array(dtype=wp.vec3),
-    normal_stress: wp.array(dtype=wp.vec3),
-    elem_grad: wp.array(dtype=wp.mat33),
-):
-    """g2p_vertices and update_elements in one launch (SolverConfig.fused_g2p_elements), a
-    thread a particle: threads below n_vertex_slots are the vertices, which publish their result
-    in vertex_ready; the element threads gather their grid velocity gradient meanwhile and wait
-    only for their own three vertices, not for the whole G2P. A vertex thread also zeroes its flag
-    in stale_ready, the previous substep's array, for the next launch. Every thread must be
-    resident at once for the waits to end (MPMSolver launches it only when they fit)."""
-    t = wp.tid()
-    if t < n_vertex_slots:
-        stale_ready[t] = 0
-        g2p_vertex(t, 0, 1, x, grid_v, origin, dims, dx, dt, v_max, n_verts, follow_body, vertex_att, att_tri, att_bary, att_offset,
-                   body_faces, body_x, body_v, clear_force, x_out, v_out, affine_out, fault, vertex_force)
-        publish_flag(vertex_ready, t, ready_value)
-    else:
-        update_element(t - n_vertex_slots, 0, 1, x_out, v_out, faces, elem_x, d3, rest_inv, gamma, kappa, friction, isotropic, grid_v,
-                       origin, dims, dx, dt, n_verts, n_tris, volume, mu, lam, carry_momentum, stress_next, vertex_ready, ready_value,
-                       elem_x_out, elem_v_out, d3_out, vertex_force, normal_stress, elem_grad)
+    b = e // n_tris
+    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
+    if lane != 0:
+        return
+    f = faces[e - b * n_tris]
+    i0 = b * n_verts + f[0]
+    i1 = b * n_verts + f[1]
+    i2 = b * n_verts + f[2]
+    d = d3[e] + dt * (grad_v * d3[e])
+    elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
+    elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
+    if isotropic[e] == 0:
+        fh = element_frame(x_new[i0], x_new[i1], x_new[i2], d) * rest_inv[e]
+        q = gram_schmidt_q(fh)
+        r = wp.transpose(q) * fh
+        r13 = r[0, 2]
+        r23 = r[1, 2]
+        r33 = r[2, 2]
+        if r33 > 1.0:
+            # Separation: the layer is free to open, no tension along the normal, no shear.
+            r33 = 1.0
+            r13 = 0.0
+            r23 = 0.0
+        else:
+            # Friction cone: shear traction gamma |r_s| bounded by c_f times the normal traction.
+            shear = gamma[e] * wp.sqrt(r13 * r13 + r23 * r23)
+            bound = friction[e] * kappa[e] * (1.0 - r33) * (1.0 - r33)
+            if shear > bound:
+                s = bound / shear
+                r13 = r13 * s
+                r23 = r23 * s
+        d = q * wp.vec3(r13, r23, r33)
+    if not wp.isfinite(d[0] + d[1] + d[2]):
+        d = d3[e]
+    d3_out[e] = d
+    if stress_next != 0:
+        # the next substep's element stress, from this element's new state (one launch less)
+        element_forces(e, i0, i1, i2, x_new, v_new, d, rest_inv, volume, mu, lam, gamma, kappa, isotropic, carry_momentum,
+                       vertex_force, normal_stress, elem_grad)
 
 
 # --------------------------------------------------------------------------- grid placement

@@ -128,25 +128,6 @@ class SolverConfig:
     # after P2G only reads them. Same values as prepared_samples. None = per device: CUDA on,
     # CPU off (one thread runs every kernel there; prepared_samples alone decides).
     overlap_prepare: bool | None = None
-    # The body's splats (merged collider samples, from the prepared values, and the attached
-    # vertices) run inside the P2G launch instead of a launch of their own after it: one kernel
-    # boundary less on each substep's chain of dependent launches. P2G has no node masses yet,
-    # so a sample writes every stencil node in the grid rather than only those with garment
-    # mass (about three times the atomics), and clear_sample_stencils zeroes them again after
-    # the node pass (with overlap_prepare on the second stream, before the next preparation).
-    # The node values the node pass reads are the same sums. Off: on an H200 (2026-12-21) it made
-    # the substep loop 21.1 -> 30.9 ms a frame, the clear with plain stores to every stencil node
-    # taking 25.6 us a launch and, with the preparation, more than the G2P and element update it
-    # runs beside; the clear now reads first and writes only non-zero nodes (to be measured).
-    samples_in_p2g: bool = False
-    # G2P and the element update in one launch (kernels.g2p_and_update_elements): the element
-    # threads gather their grid velocity gradient while the vertex threads run G2P, then wait
-    # for their own three vertices through per-vertex ready flags (release/acquire), instead of
-    # the whole G2P and a kernel boundary. Needs every thread resident at once, so it runs only
-    # where the particles fit 256 threads a multiprocessor (any register count allows that); a
-    # larger garment gets the two launches. CUDA, gather_block 1 only. None = per device: CUDA on
-    # (to be measured), CPU off (there threads run in launch order: the same results).
-    fused_g2p_elements: bool | None = None
     # The element update of a substep also computes the element stress of its result, which the
     # next substep's P2G needs (one launch and one memset less a substep); element_stress then
     # runs only for a state that no substep produced (the first, or one the caller swapped in).
@@ -191,7 +172,6 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
-            fused_g2p_elements=bool(pick(self.fused_g2p_elements, True, False)) and self.gather_block == 1,
         )
 
 
@@ -233,7 +213,6 @@ class MPMSolver:
         self._no_body_x = wp.zeros(0, dtype=wp.vec3, device=self.device)
         self._no_index = wp.zeros(0, dtype=int, device=self.device)
         self._no_vec4 = wp.zeros(0, dtype=wp.vec4, device=self.device)
-        self._no_body_faces = wp.zeros(0, dtype=wp.vec3i, device=self.device)
         self._sample_values = None  # (point, velocity + face count, normal sum) per merged sample slot (prepared_samples)
         # overlap_prepare: the stream the samples are prepared on, and whether a preparation for
         # the next splat is in flight there (run_substeps issues them inside its captures)
@@ -245,13 +224,6 @@ class MPMSolver:
         self.bounds_hi = wp.zeros((b, 3), dtype=float, device=self.device)
         self.fault = wp.zeros(b, dtype=int, device=self.device)
         self.vertex_force = wp.zeros(b * model.n_verts, dtype=wp.vec4, device=self.device)  # xyz force, w unused (vector atomics)
-        # fused_g2p_elements: per-vertex ready flags, two arrays used by alternate substeps (each
-        # launch zeroes the other's); only where every thread of the launch can be resident
-        n_threads = b * (model.n_verts + model.n_tris)
-        resident = n_threads <= 256 * wp.get_device(self.device).sm_count if cuda else True
-        self._fuse_g2p = bool(self.config.fused_g2p_elements and model.n_tris and resident)
-        self.vertex_ready = [wp.zeros(b * model.n_verts if self._fuse_g2p else 0, dtype=int, device=self.device) for _ in range(2)]
-        self._ready_parity_used = None
         self.normal_stress = wp.zeros(b * model.n_tris, dtype=wp.vec3, device=self.device)
         self.elem_grad = wp.zeros(b * model.n_tris, dtype=wp.mat33, device=self.device)  # FEM velocity gradient (element P2G)
         self.dims = (0, 0, 0)
@@ -435,11 +407,10 @@ class MPMSolver:
         self._ensure_clean()
         self._accumulators_clean = False
 
-    def transfer_p2g(self, state: State, dt: float, control: Control | None = None):
+    def transfer_p2g(self, state: State, dt: float):
         """Element stress (unless the previous substep's element update left it for this state:
         SolverConfig.fused_stress), then one P2G of the vertices (momentum + in-plane impulse)
-        and the element particles (normal stress, momentum); with SolverConfig.samples_in_p2g
-        and a control, the body's splats in the same launch (splat_body does the rest)."""
+        and the element particles (normal stress, momentum)."""
         m, dev = self.model, self.device
         dims = wp.vec3i(*self.dims)
         self._clear()
@@ -453,47 +424,8 @@ class MPMSolver:
         inputs = [state.x, state.v, state.affine, m.vertex_mass, self.vertex_force, state.elem_x, state.elem_v, m.elem_mass,
                   self.elem_grad, state.d3, self.normal_stress, carry, self.origin, dims, wp.vec3i(*self.block_dims), self.dx, dt,
                   m.n_verts, max(m.n_tris, 1), n_vertex_slots]
-        particle_threads = (n_vertex_slots + m.n_instances * m.n_tris) * self.lanes
-        attach = self._attachments_in_p2g(control)
-        att = [m.vertex_att, m.att_tri, m.att_bary, m.body_faces, control.body_v] if attach else \
-            [self._no_index, self._no_index, self._no_body_x, self._no_body_faces, self._no_body_x]
-        width = self._p2g_sample_width(control)
-        if width:
-            self._ensure_prepared(control, width)
-            samples = [self.splat_lanes, width, control.n_active, *self._sample_values]
-        else:
-            samples = [1, 1, self._no_index, self._no_body_x, self._no_vec4, self._no_body_x]
-        wp.launch(et.p2g_particles, dim=particle_threads + m.n_instances * width * self.splat_lanes,
-                  inputs=[*inputs, self.lanes, *att, particle_threads, *samples],
-                  outputs=[self.grid_mv, *self._p2g_blocks(), self.att_vw if attach else self._no_vec4,
-                           self.col_vw, self.col_n], device=dev)
-
-    def _attachments_in_p2g(self, control: Control | None) -> bool:
-        return bool(self.config.samples_in_p2g and control is not None and self.model.n_att)
-
-    def _p2g_sample_width(self, control: Control | None) -> int:
-        """Merged sample slots an instance that P2G splats (0: none there, splat_body has them)."""
-        return self._merged_width(control) if (self.config.samples_in_p2g and control is not None) else 0
-
-    def _ensure_prepared(self, control: Control, width: int):
-        """The prepared sample values of this substep: waited for where the second stream
-        prepares them (prepare_next_splat), else computed here in line."""
-        if self._prepare_pending:
-            wp.get_stream(self.device).wait_stream(self._prepare_stream)
-            self._prepare_pending = False
-        else:
-            self._launch_prepare(control, width)
-
-    def _clear_sample_stencils(self, control: Control, stream=None):
-        """After the node pass: zero the collider sums the P2G-side splat left on nodes without
-        mass (samples_in_p2g; the node pass cleared the others)."""
-        width = self._p2g_sample_width(control)
-        if width == 0:
-            return
-        wp.launch(col.clear_sample_stencils, dim=self.model.n_instances * width * self.splat_lanes,
-                  inputs=[control.n_active, self._sample_values[0], self.origin, wp.vec3i(*self.dims), self.dx, width,
-                          self.splat_lanes],
-                  outputs=[self.col_vw, self.col_n], device=self.device, stream=stream)
+        wp.launch(et.p2g_particles, dim=(n_vertex_slots + m.n_instances * m.n_tris) * self.lanes, inputs=[*inputs, self.lanes],
+                  outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
 
     def _p2g_blocks(self):
         """(flags, list, count) that this substep's P2G marks."""
@@ -512,10 +444,9 @@ class MPMSolver:
             **self._particle_launch,
         )
 
-    def grid_update(self, state: State, control: Control | None, dt: float, gravity=None, defer_clear: bool = False):
+    def grid_update(self, state: State, control: Control | None, dt: float, gravity=None):
         """Grid velocity, body collider projection, attachment override (one fused node pass),
-        and the control's body moved by dt. With samples_in_p2g the collider sums P2G left on
-        nodes without mass are then cleared, unless defer_clear (prepare_next_splat does it).
+        and the control's body moved by dt.
 
         The splats (body samples, attached vertices) run first; `grid.update_nodes` then does
         v = p/m + dt g, the collider projection and the attachment override per node, zeroes
@@ -549,8 +480,6 @@ class MPMSolver:
             device=dev,
         )
         self._flag_parity = 1 - self._flag_parity
-        if control is not None and not defer_clear:
-            self._clear_sample_stencils(control)
         self._accumulators_clean = True
 
     def splat_body(self, state: State, control: Control):
@@ -573,16 +502,18 @@ class MPMSolver:
             )
         # CUDA: merged samples launch over the whole set (count on the device), so a captured graph
         # survives the per-frame change of active samples; CPU: only the active ones
-        if self._p2g_sample_width(control):
-            width, merged = 0, False  # P2G splatted them (samples_in_p2g)
         n_sample_slots = m.n_instances * width
-        slots = n_sample_slots + (0 if self._attachments_in_p2g(control) else m.n_instances * m.n_att)
+        slots = n_sample_slots + m.n_instances * m.n_att
         if slots == 0:
             return
         none_i = self._no_index
         prepared = merged and (self.config.prepared_samples or self.config.overlap_prepare)
         if prepared:
-            self._ensure_prepared(control, width)  # prepared on the second stream (prepare_next_splat), or now
+            if self._prepare_pending:  # prepared on the second stream (prepare_next_splat)
+                wp.get_stream(dev).wait_stream(self._prepare_stream)
+                self._prepare_pending = False
+            else:
+                self._launch_prepare(control, width)
         sample_p, sample_vk, sample_n = self._sample_values if prepared else (self._no_body_x, self._no_vec4, self._no_body_x)
         wp.launch(
             col.splat_body,
@@ -622,20 +553,16 @@ class MPMSolver:
             **self._particle_launch,
         )
 
-    def prepare_next_splat(self, control: Control | None, after_node_pass: bool = True):
+    def prepare_next_splat(self, control: Control | None):
         """overlap_prepare: prepare the next splat's samples on the second stream, after everything
         issued so far on this one (the node pass that moved the body to where that splat reads it).
-        The next splat (splat_body, or P2G with samples_in_p2g) waits for it; the work in between
-        runs beside it. after_node_pass: first clear the sums of the samples P2G splatted (the
-        node pass deferred it: grid_update's defer_clear)."""
+        The next splat_body waits for it; the work in between runs beside it."""
         if self._prepare_stream is None or control is None:
             return
         width = self._merged_width(control)
         if width == 0:
             return
         self._prepare_stream.wait_stream(wp.get_stream(self.device))
-        if after_node_pass:
-            self._clear_sample_stencils(control, stream=self._prepare_stream)
         self._launch_prepare(control, width, stream=self._prepare_stream)
         self._prepare_pending = True
 
@@ -652,25 +579,6 @@ class MPMSolver:
         # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
         # its threads (32 blocks at most)
         block = {"block_dim": 128} if lanes > 1 else self._particle_launch
-        if self._fuse_g2p:
-            p = self._flag_parity
-            if self._ready_parity_used == p:  # two launches without a node pass between: flags of the last one still set
-                self.vertex_ready[p].zero_()
-            self._ready_parity_used = p
-            wp.launch(
-                k.g2p_and_update_elements,
-                dim=m.n_instances * (m.n_verts + m.n_tris),
-                inputs=[state_in.x, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts, int(follow), m.vertex_att, m.att_tri,
-                        m.att_bary, m.att_offset, m.body_faces, body_x, body_v, int(fused), m.n_instances * m.n_verts, m.faces,
-                        state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic, m.n_tris, m.elem_volume,
-                        m.mu, m.lam, int(self.config.element_momentum), int(fused), 1],
-                outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force, self.vertex_ready[p],
-                         self.vertex_ready[1 - p], state_out.elem_x, state_out.elem_v, state_out.d3, self.normal_stress, self.elem_grad],
-                device=dev,
-                **self._particle_launch,
-            )
-            self._stress_of = state_out if fused else None
-            return
         wp.launch(
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),
@@ -689,8 +597,7 @@ class MPMSolver:
                     self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
                     int(self.config.element_momentum), int(fused),
                 ],
-                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad,
-                         self._no_index],
+                outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
                 **block,
             )
@@ -707,8 +614,8 @@ class MPMSolver:
             self.fit_grid(state_in)
         elif self.substeps_since_recenter >= self.recenter_every:
             self.recenter(state_in)
-        self.transfer_p2g(state_in, dt, control)
-        self.grid_update(state_in, control, dt, defer_clear=prepare_next)
+        self.transfer_p2g(state_in, dt)
+        self.grid_update(state_in, control, dt)
         if prepare_next:
             self.prepare_next_splat(control)
         self.transfer_g2p(state_in, state_out, control, dt)
@@ -755,7 +662,7 @@ class MPMSolver:
                 with wp.ScopedCapture(device=self.device) as cap:
                     a, b = s0, s1
                     if overlap:
-                        self.prepare_next_splat(control, after_node_pass=False)  # the first splat's, beside the re-centring
+                        self.prepare_next_splat(control)  # the first splat's, beside the re-centring and P2G
                     for i in range(k):
                         self.step(a, b, control, dt, prepare_next=overlap and i + 1 < k)
                         a, b = b, a
@@ -771,8 +678,6 @@ class MPMSolver:
         self.substeps_since_recenter = k
         # the host side as the chunk's last substep leaves it (a replay does not run step())
         self._flag_parity = (p0 + k) % 2
-        if self._fuse_g2p and k:
-            self._ready_parity_used = self._flag_parity  # the chunk's last G2P launch flagged that array
         self._stress_of = (s1 if k % 2 else s0) if self.config.fused_stress else None
         self._accumulators_clean = True
 

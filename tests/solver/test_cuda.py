@@ -33,16 +33,14 @@ def test_cuda_matches_cpu():
                                     dict(prepared_samples=True, overlap_prepare=False), dict(overlap_prepare=False),
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
                                     dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
-                                    dict(first_box_headroom=1.0), dict(samples_in_p2g=True),
-                                    dict(fused_g2p_elements=False)])
+                                    dict(first_box_headroom=1.0)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
     gathers, a separate element-stress launch, 9 threads a particle in P2G instead of 8, a
     re-centring every 10 substeps instead of 40,
     collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
-    frame, the CPU's growth factor, a first box without headroom, the body's splats inside P2G,
-    G2P and the element update in two launches) move the cloth as the CUDA
+    frame, the CPU's growth factor, a first box without headroom) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
@@ -56,8 +54,7 @@ def test_cuda_fast_paths_keep_the_motion(option):
 
 
 @pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
-@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False), dict(overlap_prepare=False),
-                                    dict(samples_in_p2g=True), dict(fused_g2p_elements=False)])
+@pytest.mark.parametrize("option", [dict(), dict(block_list=False), dict(fused_stress=False), dict(overlap_prepare=False)])
 def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
     """A chunk of an odd number of substeps ends on the other flag/list parity (and, with
     fused_stress, the CUDA default, on the other state): replayed graphs must pick up where the last one left off,
@@ -79,25 +76,17 @@ def test_cuda_samples_prepared_beside_the_substeps_follow_a_moving_body():
     """overlap_prepare prepares each substep's collider samples on a second stream after the node
     pass that moved the body: with a body that moves (here a sphere rising into the sheet) a
     preparation that ran too early, or not at all, would splat the body where it was. The
-    default graphs move the cloth as the samples prepared in line, and as plain launches do.
-    With samples_in_p2g the second stream also clears the sums the P2G-side
-    splat left on massless nodes before the next preparation: a clear that ran late, or not at
-    all, would leave the body's old sums where the cloth arrives later (a pinned corner adds the
-    attachment splat inside P2G)."""
+    default graphs move the cloth as the samples prepared in line, and as plain launches do."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
-    top = int(np.argmax(sv[sf].mean(axis=1)[:, 1]))
-    pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
-    attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
-    frames = np.stack([sv + np.array([0.01 * i, 0.02 * i, 0.0]) for i in range(6)]).astype(np.float32)
-    args = (v, f, attachment, sf, frames, 25.0, CLOTH, 0.025, 40)
+    frames = np.stack([sv + np.array([0.0, 0.02 * i, 0.0]) for i in range(6)]).astype(np.float32)
+    args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40)
     cfg = dict(margin_cells=4, recenter_every=5)
     runs = [simulate_garment(*args, device="cuda:0", config=SolverConfig(**cfg, **extra))
-            for extra in (dict(), dict(overlap_prepare=False, prepared_samples=True), dict(cuda_graphs=False),
-                          dict(samples_in_p2g=True), dict(samples_in_p2g=True, cuda_graphs=False), dict(fused_g2p_elements=False))]
+            for extra in (dict(), dict(overlap_prepare=False, prepared_samples=True), dict(cuda_graphs=False))]
     assert all(r.success.all() for r in runs)
     assert runs[0].timing["graph_captures"] > 0
     lift = runs[1].positions[:, -1, :, 1] - runs[1].positions[:, 0, :, 1]
-    assert lift.min() > 0.03  # the sphere (0.5 mm a substep; 0.045 m of lift on the CPU) carried the sheet up
+    assert lift.min() > 0.05  # the sphere (0.5 mm a substep) carried the sheet up
     for r in runs[1:]:
         np.testing.assert_allclose(runs[0].positions, r.positions, atol=1e-4)

@@ -226,10 +226,10 @@ def _selection_run(monkeypatch):
             rec["reach"].append(float(gap.max(initial=0.0)) / radius)
         rec["touched"].append(np.zeros(samples.size, dtype=bool))
 
-    def update_and_record(self, state, control, dt, gravity=None, defer_clear=False):
+    def update_and_record(self, state, control, dt, gravity=None):
         if control is not None and rec["touched"]:
             rec["touched"][-1] |= _touched_samples(self, control)
-        return update(self, state, control, dt, gravity, defer_clear)
+        return update(self, state, control, dt, gravity)
 
     monkeypatch.setattr(fdm.FrameDevice, "select", select_and_record)
     monkeypatch.setattr(sm.MPMSolver, "grid_update", update_and_record)
@@ -348,27 +348,6 @@ def test_stress_computed_in_the_element_update_gives_the_same_motion():
     np.testing.assert_array_equal(a.final_d3, b.final_d3)
 
 
-def test_g2p_and_element_update_in_one_launch_give_the_same_motion():
-    """fused_g2p_elements: the element threads read their vertices' G2P results from the same
-    launch (on the CPU all vertex threads run first; on CUDA they wait for per-vertex flags): the
-    motion of the two launches, with and without the element stress computed in the update, for
-    an anisotropic and an isotropic instance and a corner pinned to a moving sphere."""
-    sv, sf = icosphere(2, 0.08)
-    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
-    top = int(np.argmax(sv[sf].mean(axis=1)[:, 1]))
-    pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
-    attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
-    frames = np.stack([sv + np.array([0.01 * i, 0.02 * i, 0.0]) for i in range(5)]).astype(np.float32)
-    for fused_stress in (False, True):
-        a, b = (simulate_garment(v, f, attachment, sf, frames, 25.0, [CLOTH, CLOTH.replace(isotropic=True)], 0.025, 20,
-                                 config=SolverConfig(margin_cells=4, fused_g2p_elements=fused, fused_stress=fused_stress))
-                for fused in (False, True))
-        assert a.success.all() and b.success.all()
-        assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
-        np.testing.assert_array_equal(a.positions, b.positions)
-        np.testing.assert_array_equal(a.final_d3, b.final_d3)
-
-
 def test_prepared_samples_give_the_same_motion():
     """prepared_samples: each merged collider sample's point, velocity and normal sum computed
     once a substep, then splatted, gives the motion of the splat that sums them per lane."""
@@ -377,28 +356,6 @@ def test_prepared_samples_give_the_same_motion():
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_array_equal(a.positions, b.positions)
-
-
-def test_body_splats_inside_p2g_give_the_same_motion():
-    """samples_in_p2g: the collider samples splat inside P2G on every stencil node (no node mass
-    exists yet), the attached vertices with their own scatter, and the sums left on nodes without
-    mass are cleared after the node pass. A body that moves (a sphere rising into a sheet pinned
-    to it) makes stale sums matter: a node that gains mass later would add the body where it
-    was. Same motion as the splat after P2G."""
-    sv, sf = icosphere(2, 0.08)
-    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
-    top = int(np.argmax(sv[sf].mean(axis=1)[:, 1]))
-    pin = int(np.argmin(np.linalg.norm(v - sv[sf[top]].mean(axis=0), axis=1)))
-    attachment = ([pin], [top], [[1 / 3, 1 / 3, 1 / 3]], [0.03])
-    frames = np.stack([sv + np.array([0.01 * i, 0.03 * i, 0.0]) for i in range(5)]).astype(np.float32)
-    runs = [simulate_garment(v, f, attachment, sf, frames, 25.0, CLOTH, 0.025, 20,
-                             config=SolverConfig(margin_cells=4, samples_in_p2g=on, stencil_lanes=lanes, splat_lanes=9))
-            for on, lanes in ((False, 1), (True, 1), (True, 8))]
-    assert all(r.success.all() for r in runs)
-    lift = runs[0].positions[:, -1, :, 1] - runs[0].positions[:, 0, :, 1]
-    assert lift.min() > 0.05  # the sphere carried the sheet up
-    for r in runs[1:]:  # on the CPU each node's sums come in the same order either way
-        np.testing.assert_array_equal(r.positions, runs[0].positions)
 
 
 @pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(gather_block=3),
