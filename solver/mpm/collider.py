@@ -249,7 +249,7 @@ def splat_to_massed_nodes(
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
-        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims)
         # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
         if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
@@ -388,7 +388,7 @@ def splat_merged_sample(
     nrm = wp.vec3(0.0)
     vel = wp.vec3(0.0)
     for q in range(lane, 27, lanes):
-        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims)
         # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
         if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if summed == 0:
@@ -464,7 +464,7 @@ def splat_prepared_sample(
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
-        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, 1.0)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims)
         # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
         if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if mult > 0.0:
@@ -504,7 +504,7 @@ def splat_attached_vertex(
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     for q in range(lane, 27, lanes):
-        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
             atomic_add_vec4(att_vw, n, xyzw((w * m) * vel, w * m))
 

@@ -10,16 +10,24 @@ from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.func
-def vertex_node_momentum(w: float, m: float, vp: wp.vec3, cp: wp.mat33, dpos: wp.vec3, impulse: wp.vec3) -> wp.vec3:
-    """A vertex's APIC momentum and in-plane impulse at a stencil node (weight w, offset dpos)."""
-    return w * (m * (vp + cp * dpos) + impulse)
+# The per-node terms take the stencil offset d in cells, with the particle's constant parts
+# (mass times velocity, mass times dx times C) formed once a particle: the scatter loops run
+# 27 nodes a particle, and their cost is each thread's chain of instructions.
 
 
 @wp.func
-def element_node_momentum(w: float, m: float, ve: wp.vec3, c: wp.mat33, dpos: wp.vec3, normal: wp.vec3, s: wp.vec3) -> wp.vec3:
-    """An element particle's APIC momentum and normal-column stress impulse at a stencil node."""
-    return (w * m) * (ve + c * dpos) + (w * wp.dot(normal, dpos)) * s
+def vertex_node_momentum(w: float, momentum: wp.vec3, affine_momentum: wp.mat33, d: wp.vec3) -> wp.vec3:
+    """A vertex's APIC momentum and in-plane impulse at a stencil node: w (m (v + C dpos) + dt f)
+    with dpos = dx d, from momentum = m v + dt f and affine_momentum = m dx C."""
+    return w * (momentum + affine_momentum * d)
+
+
+@wp.func
+def element_node_momentum(w: float, momentum: wp.vec3, affine_momentum: wp.mat33, d: wp.vec3, normal_dx: wp.vec3, s: wp.vec3) -> wp.vec3:
+    """An element particle's APIC momentum and normal-column stress impulse at a stencil node:
+    w m (v + C dpos) + w (n . dpos) s with dpos = dx d, from momentum = m v, affine_momentum =
+    m dx C and normal_dx = dx n."""
+    return w * (momentum + affine_momentum * d) + (w * wp.dot(normal_dx, d)) * s
 
 
 @wp.func
@@ -35,14 +43,13 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     m = mass[p]
-    impulse = dt * xyz(force[p])
-    vp = v[p]
-    cp = affine[p]
+    momentum = m * v[p] + dt * xyz(force[p])
+    affine_momentum = (m * dx) * affine[p]
     mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
-        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+        n, w, d = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw(vertex_node_momentum(w, m, vp, cp, dpos, impulse), w * m))
+            atomic_add_vec4(grid_mv, n, xyzw(vertex_node_momentum(w, momentum, affine_momentum, d), w * m))
 
 
 @wp.func
@@ -73,12 +80,14 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     s = normal_stress[e] * (-dt * APIC_SCALE / (dx * dx))
-    normal = d3[e]
+    normal_dx = d3[e] * dx
+    momentum = m * ve
+    affine_momentum = (m * dx) * c
     mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
-        n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+        n, w, d = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
-            atomic_add_vec4(grid_mv, n, xyzw(element_node_momentum(w, m, ve, c, dpos, normal, s), w * m))
+            atomic_add_vec4(grid_mv, n, xyzw(element_node_momentum(w, momentum, affine_momentum, d, normal_dx, s), w * m))
 
 
 @wp.kernel

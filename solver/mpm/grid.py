@@ -11,7 +11,7 @@ P2G flagged; an empty node there exits after one 16-byte read.
 import warp as wp
 
 from .collider import project_on_body
-from .kernels import BLOCK, xyz
+from .kernels import BLOCK, load_vec4, store_vec4, xyz, xyzw
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -45,37 +45,37 @@ def update_node(
     damping: float,
     override_share: float,
     dims: wp.vec3i,
-    grid_v: wp.array(dtype=wp.vec3),
+    grid_v: wp.array(dtype=wp.vec4),
 ):
     """Node n of instance b (-1: found from n when needed, which is rarely): velocity, collider
     projection, attachment override, then clear."""
-    mv = grid_mv[n]
+    mv = load_vec4(grid_mv, n)
     m = mv[3]
     if m <= 0.0:
         # v = 0; only element stress of a massless stencil node (element_momentum=False) can
         # have left momentum here
-        grid_v[n] = wp.vec3(0.0)
+        store_vec4(grid_v, n, wp.vec4(0.0))
         if mv[0] != 0.0 or mv[1] != 0.0 or mv[2] != 0.0:
-            grid_mv[n] = wp.vec4(0.0)
+            store_vec4(grid_mv, n, wp.vec4(0.0))
         return
     v = wp.vec3(0.0)
     if m > 1.0e-15:
         v = (xyz(mv) / m + dt * gravity) * wp.exp(-damping * dt)
-    cw = col_vw[n]
+    cw = load_vec4(col_vw, n)
     if cw[3] > 0.0:
         inst = b
         if inst < 0:
             inst = n // (dims[0] * dims[1] * dims[2])
-        v = project_on_body(v, xyz(col_n[n]), xyz(cw), cw[3], body_friction, inst)
-        col_vw[n] = wp.vec4(0.0)
-        col_n[n] = wp.vec4(0.0)
-    aw = att_vw[n]
+        v = project_on_body(v, xyz(load_vec4(col_n, n)), xyz(cw), cw[3], body_friction, inst)
+        store_vec4(col_vw, n, wp.vec4(0.0))
+        store_vec4(col_n, n, wp.vec4(0.0))
+    aw = load_vec4(att_vw, n)
     if aw[3] > 0.0:
         if aw[3] >= override_share * m:
             v = xyz(aw) / aw[3]
-        att_vw[n] = wp.vec4(0.0)
-    grid_v[n] = v
-    grid_mv[n] = wp.vec4(0.0)
+        store_vec4(att_vw, n, wp.vec4(0.0))
+    store_vec4(grid_v, n, xyzw(v, 0.0))
+    store_vec4(grid_mv, n, wp.vec4(0.0))
 
 
 @wp.func
@@ -115,7 +115,7 @@ def update_nodes(
     block_count: wp.array(dtype=int),
     n_threads: int,
     body_v: wp.array(dtype=wp.vec3),
-    grid_v: wp.array(dtype=wp.vec3),
+    grid_v: wp.array(dtype=wp.vec4),
     body_x: wp.array(dtype=wp.vec3),
     stale_flags: wp.array(dtype=int),
     spare_count: wp.array(dtype=int),

@@ -135,6 +135,57 @@ def warp_max(value: float) -> float:
     ...
 
 
+# 16-byte node values (the grid's float4 arrays) moved in one vector instruction. Warp reads and
+# writes a vec3 / vec4 element a float at a time, so a gather's 27 stencil nodes issued 81
+# scattered 4-byte loads, each warp instruction touching up to 32 sectors in the load/store
+# unit; a float4 load is one instruction (and one sector-set) a node. grid_v is float4 for this
+# (xyz velocity, w unused). Arrays from Warp's allocator are 256-byte aligned, so element i of a
+# float4 array is 16-byte aligned. CPU: plain element access.
+_LOAD_XYZ = """
+#if defined(__CUDA_ARCH__)
+    const float4 q = __ldg(reinterpret_cast<const float4*>(wp::address(buf, i)));
+    return wp::vec3(q.x, q.y, q.z);
+#else
+    const wp::vec4 q = *wp::address(buf, i);
+    return wp::vec3(q[0], q[1], q[2]);
+#endif
+"""
+_LOAD_VEC4 = """
+#if defined(__CUDA_ARCH__)
+    const float4 q = *reinterpret_cast<const float4*>(wp::address(buf, i));
+    return wp::vec4(q.x, q.y, q.z, q.w);
+#else
+    return *wp::address(buf, i);
+#endif
+"""
+_STORE_VEC4 = """
+#if defined(__CUDA_ARCH__)
+    *reinterpret_cast<float4*>(wp::address(buf, i)) = make_float4(value[0], value[1], value[2], value[3]);
+#else
+    *wp::address(buf, i) = value;
+#endif
+"""
+
+
+@wp.func_native(_LOAD_XYZ)
+def load_xyz(buf: wp.array(dtype=wp.vec4), i: int) -> wp.vec3:
+    """xyz of buf[i], one 16-byte load through the read-only cache: only for an array that no
+    thread of the launch writes (grid_v in the gathers)."""
+    ...
+
+
+@wp.func_native(_LOAD_VEC4)
+def load_vec4(buf: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
+    """buf[i], one 16-byte load."""
+    ...
+
+
+@wp.func_native(_STORE_VEC4)
+def store_vec4(buf: wp.array(dtype=wp.vec4), i: int, value: wp.vec4):
+    """buf[i] = value, one 16-byte store."""
+    ...
+
+
 @wp.func
 def xyzw(xyz: wp.vec3, w: float) -> wp.vec4:
     return wp.vec4(xyz[0], xyz[1], xyz[2], w)
@@ -392,15 +443,14 @@ def axis_weight(w0: float, w1: float, w2: float, i: int) -> float:
 
 
 @wp.func
-def stencil_node(b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i, dx: float):
+def stencil_node(b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i):
     """Stencil node q of a particle: (flat node index or -1 outside the grid, B-spline weight,
-    node position minus particle position [m])."""
+    node position minus particle position in cells: times dx for metres)."""
     o = stencil_offset(q)
     n = node_index(b, base, o[0], o[1], o[2], dims)
     w = (axis_weight(wts[0, 0], wts[0, 1], wts[0, 2], o[0]) * axis_weight(wts[1, 0], wts[1, 1], wts[1, 2], o[1])
          * axis_weight(wts[2, 0], wts[2, 1], wts[2, 2], o[2]))
-    dpos = (wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx) * dx
-    return n, w, dpos
+    return n, w, wp.vec3(float(o[0]), float(o[1]), float(o[2])) - fx
 
 
 # Node blocks: the grid is tiled in BLOCK^3-node blocks, and P2G flags the blocks its stencils
@@ -471,22 +521,25 @@ def surface_velocity(body_faces: wp.array(dtype=wp.vec3i), body_v: wp.array(dtyp
 
 
 @wp.func
-def gather_velocity(grid_v: wp.array(dtype=wp.vec3), b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i,
-                    dx: float, c_scale: float, v: wp.vec3, c: wp.mat33, outside: int):
-    """Stencil node q's share of a particle's APIC gather: (v + w v_i, C + w c_scale v_i dpos^T
-    with c_scale = 4/dx^2, outside = 1 if the node lies off the grid).
+def gather_velocity(grid_v: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, q: int, dims: wp.vec3i,
+                    v: wp.vec3, c: wp.mat33, outside: int):
+    """Stencil node q's share of a particle's APIC gather: (v + w v_i, S + w v_i d_i^T with d_i the
+    node's offset from the particle in cells, outside = 1 if the node lies off the grid).
+    apic_gather turns S into C = 4/dx^2 sum w v_i (x_i - x_p)^T = (4/dx) S once, not a node: the
+    gathers wait on each thread's chain of instructions (bench/GPU_NOTES.md), and the per-node
+    scale cost 18 multiplies a node where w v_i d_i^T costs 3 and 9 fused multiply-adds.
 
     No branch: a node off the grid reads node 0 and adds zero, so that the 27 reads of an
     unrolled gather can be issued together instead of one memory latency after another."""
-    n, w, dpos = stencil_node(b, base, fx, wts, q, dims, dx)
+    n, w, d = stencil_node(b, base, fx, wts, q, dims)
     inside = n >= 0
-    gv = grid_v[wp.max(n, 0)]
-    wi = wp.where(inside, w, 0.0)  # weight 0, not a skipped read: a select of the read becomes a branch again
-    return v + wi * gv, c + (wi * c_scale) * wp.outer(gv, dpos), wp.where(inside, outside, 1)
+    gv = load_xyz(grid_v, wp.max(n, 0))
+    wg = wp.where(inside, w, 0.0) * gv  # weight 0, not a skipped read: a select of the read becomes a branch again
+    return v + wg, c + wp.outer(wg, d), wp.where(inside, outside, 1)
 
 
 @wp.func
-def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: int, lanes: int, dims: wp.vec3i, dx: float):
+def apic_gather(grid_v: wp.array(dtype=wp.vec4), b: int, local: wp.vec3, lane: int, lanes: int, dims: wp.vec3i, dx: float):
     """(v, C, outside) of the particle at grid coordinate `local` on instance b's grid: the APIC
     gather over its 27 stencil nodes. lanes = 1: one thread, constant loops (Warp unrolls them).
     lanes = 32 (a 32-thread block a particle, CUDA): thread `lane` reads node `lane`, warp
@@ -494,7 +547,6 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    c_scale = APIC_SCALE / (dx * dx)  # once, not a division a node
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
@@ -502,24 +554,24 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec3), b: int, local: wp.vec3, lane: i
         for i in range(3):
             for j in range(3):
                 for k in range(3):
-                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, dx, c_scale, v, c, outside)
+                    v, c, outside = gather_velocity(grid_v, b, base, fx, wts, i * 9 + j * 3 + k, dims, v, c, outside)
     else:
         if lane < 27:
-            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, dx, c_scale, v, c, outside)
+            v, c, outside = gather_velocity(grid_v, b, base, fx, wts, lane, dims, v, c, outside)
         v = wp.vec3(warp_sum(v[0]), warp_sum(v[1]), warp_sum(v[2]))
         for r in range(3):
             c[r, 0] = warp_sum(c[r, 0])
             c[r, 1] = warp_sum(c[r, 1])
             c[r, 2] = warp_sum(c[r, 2])
         outside = int(warp_sum(float(outside)))
-    return v, c, outside
+    return v, c * (APIC_SCALE / dx), outside
 
 
 @wp.kernel
 def g2p_vertices(
     x: wp.array(dtype=wp.vec3),
     v_old: wp.array(dtype=wp.vec3),
-    grid_v: wp.array(dtype=wp.vec3),
+    grid_v: wp.array(dtype=wp.vec4),
     origin: wp.array(dtype=wp.vec3),
     dims: wp.vec3i,
     dx: float,
@@ -594,7 +646,7 @@ def update_elements(
     kappa: wp.array(dtype=float),
     friction: wp.array(dtype=float),
     isotropic: wp.array(dtype=int),
-    grid_v: wp.array(dtype=wp.vec3),
+    grid_v: wp.array(dtype=wp.vec4),
     origin: wp.array(dtype=wp.vec3),
     dims: wp.vec3i,
     dx: float,

@@ -252,7 +252,7 @@ class MPMSolver:
         dev = self.device
         # float4 accumulators (xyz, w) so that a particle adds to a node in one atomic (kernels.py)
         self.grid_mv = wp.zeros(total, dtype=wp.vec4, device=dev)  # momentum, mass
-        self.grid_v = wp.zeros(total, dtype=wp.vec3, device=dev)
+        self.grid_v = wp.zeros(total, dtype=wp.vec4, device=dev)  # xyz, w unused: one 16-byte load a node (kernels.load_xyz)
         self.col_vw = wp.zeros(total, dtype=wp.vec4, device=dev)  # collider: sum w v, sum w
         self.col_n = wp.zeros(total, dtype=wp.vec4, device=dev)  # collider: sum w n, unused
         self.att_vw = wp.zeros(total, dtype=wp.vec4, device=dev)  # attachment: sum w m v, sum w m
