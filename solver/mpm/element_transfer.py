@@ -35,7 +35,7 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
                    affine: wp.array(dtype=wp.mat33), mass: wp.array(dtype=float), force: wp.array(dtype=wp.vec4),
                    origin: wp.array(dtype=wp.vec3), dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_verts: int,
                    grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int), block_list: wp.array(dtype=int),
-                   block_count: wp.array(dtype=int)):
+                   block_base: wp.array(dtype=wp.vec4i), block_count: wp.array(dtype=int)):
     """This lane's stencil nodes of vertex p: w (m (v + C dpos) + dt f) and w m."""
     b = p // n_verts
     local = (x[p] - origin[b]) / dx
@@ -45,7 +45,7 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     m = mass[p]
     momentum = m * v[p] + dt * xyz(force[p])
     affine_momentum = (m * dx) * affine[p]
-    mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
+    mark_stencil_blocks(block_flags, block_list, block_base, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, d = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
@@ -58,7 +58,7 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
                     normal_stress: wp.array(dtype=wp.vec3), carry_momentum: int, origin: wp.array(dtype=wp.vec3),
                     dims: wp.vec3i, block_dims: wp.vec3i, dx: float, dt: float, n_tris: int,
                     grid_mv: wp.array(dtype=wp.vec4), block_flags: wp.array(dtype=int), block_list: wp.array(dtype=int),
-                   block_count: wp.array(dtype=int)):
+                   block_base: wp.array(dtype=wp.vec4i), block_count: wp.array(dtype=int)):
     """This lane's stencil nodes of element e: -dt dPsi/dd3 (grad w . d3) and, with
     carry_momentum, the APIC transfer of its mass, vertex-mean velocity and FEM velocity gradient
     (element_stress computed it): one float4 atomic a node for all of it.
@@ -83,7 +83,7 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
     normal_dx = d3[e] * dx
     momentum = m * ve
     affine_momentum = (m * dx) * c
-    mark_stencil_blocks(block_flags, block_list, block_count, b, base, dims, block_dims, lane, lanes)
+    mark_stencil_blocks(block_flags, block_list, block_base, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, d = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
@@ -116,6 +116,7 @@ def p2g_particles(
     grid_mv: wp.array(dtype=wp.vec4),
     block_flags: wp.array(dtype=int),
     block_list: wp.array(dtype=int),
+    block_base: wp.array(dtype=wp.vec4i),
     block_count: wp.array(dtype=int),
 ):
     """Slots 0 .. n_vertex_slots-1 (= B*V) are the vertices, the rest the elements (B*T); `lanes`
@@ -128,8 +129,8 @@ def p2g_particles(
     lane = tid - slot * lanes
     if slot < n_vertex_slots:
         scatter_vertex(slot, lane, lanes, x, v, affine, vertex_mass, vertex_force, origin, dims, block_dims, dx, dt, n_verts,
-                       grid_mv, block_flags, block_list, block_count)
+                       grid_mv, block_flags, block_list, block_base, block_count)
     else:
         scatter_element(slot - n_vertex_slots, lane, lanes, elem_x, elem_v, elem_mass, elem_grad, d3, normal_stress,
                         carry_momentum, origin, dims, block_dims, dx, dt, n_tris, grid_mv, block_flags, block_list,
-                        block_count)
+                        block_base, block_count)

@@ -112,6 +112,7 @@ def update_nodes(
     use_blocks: int,
     block_flags: wp.array(dtype=int),
     block_list: wp.array(dtype=int),
+    block_base: wp.array(dtype=wp.vec4i),
     block_count: wp.array(dtype=int),
     n_threads: int,
     body_v: wp.array(dtype=wp.vec3),
@@ -139,7 +140,7 @@ def update_nodes(
     substep's; the solver swaps them each substep), so no thread clears a flag that another
     still reads.
     use_blocks = 2 (SolverConfig.block_list): the n_threads threads walk the block_count[0]
-    blocks P2G listed (block_list), BLOCK^3 nodes each, and clear each listed block's flag (P2G
+    blocks P2G listed (block_list, with each block's instance and first node in block_base), BLOCK^3 nodes each, and clear each listed block's flag (P2G
     reads flags, this pass does not); thread 0 zeroes spare_count, the other list's count, for
     the next P2G. The launch does not grow with the box.
 
@@ -158,12 +159,15 @@ def update_nodes(
         while u < work:
             slot = u // cells
             local = u - slot * cells
-            blk = block_list[slot]
             if local == 0:
-                block_flags[blk] = 0
-            n, b = block_node(blk, local, dims, block_dims)
-            if n >= 0:
-                update_node(n, b, grid_mv, col_vw, col_n, att_vw, body_friction, gravity, dt, damping, override_share, dims, grid_v)
+                block_flags[block_list[slot]] = 0
+            first = block_base[slot]  # instance, first node of the block (P2G wrote it with the list)
+            gi = first[1] + local // (BLOCK * BLOCK)
+            gj = first[2] + (local // BLOCK) % BLOCK
+            gk = first[3] + local % BLOCK
+            if gi < dims[0] and gj < dims[1] and gk < dims[2]:
+                update_node(((first[0] * dims[0] + gi) * dims[1] + gj) * dims[2] + gk, first[0], grid_mv, col_vw, col_n, att_vw,
+                            body_friction, gravity, dt, damping, override_share, dims, grid_v)
             u += n_threads
         return
     if use_blocks != 0:

@@ -459,15 +459,18 @@ BLOCK = 4
 
 
 @wp.func
-def mark_stencil_blocks(flags: wp.array(dtype=int), block_list: wp.array(dtype=int), block_count: wp.array(dtype=int), b: int,
-                        base: wp.vec3i, dims: wp.vec3i, block_dims: wp.vec3i, lane: int, lanes: int):
+def mark_stencil_blocks(flags: wp.array(dtype=int), block_list: wp.array(dtype=int), block_base: wp.array(dtype=wp.vec4i),
+                        block_count: wp.array(dtype=int), b: int, base: wp.vec3i, dims: wp.vec3i, block_dims: wp.vec3i, lane: int,
+                        lanes: int):
     """Flag the (up to 8) node blocks holding the 3x3x3 stencil at `base` of instance b; this
     lane does corners lane, lane + lanes, ... An empty `flags` (the node pass runs over every
     node: SolverConfig.node_blocks off) marks nothing.
 
     Without a list: plain stores of 1 (racing writers agree). With one (SolverConfig.block_list),
     the thread whose compare-and-swap turns a flag from 0 to 1 also appends the block to
-    block_list (block_count counts them), so the node pass can visit the flagged blocks alone; a
+    block_list (block_count counts them), so the node pass can visit the flagged blocks alone,
+    and the block's instance and first node in block_base (the node pass would otherwise decode
+    them from the block index with six integer divisions by run-time sizes in every thread); a
     plain read first keeps most markings of an already flagged block off the atomics."""
     if flags.shape[0] == 0:
         return
@@ -483,7 +486,9 @@ def mark_stencil_blocks(flags: wp.array(dtype=int), block_list: wp.array(dtype=i
             flags[blk] = 1
         elif flags[blk] == 0:
             if wp.atomic_cas(flags, blk, 0, 1) == 0:
-                block_list[wp.atomic_add(block_count, 0, 1)] = blk
+                slot = wp.atomic_add(block_count, 0, 1)
+                block_list[slot] = blk
+                block_base[slot] = wp.vec4i(b, (gi // BLOCK) * BLOCK, (gj // BLOCK) * BLOCK, (gk // BLOCK) * BLOCK)
 
 
 # Scatter kernels (P2G, splats) take `lanes`: that many threads share one particle's 27 stencil

@@ -265,6 +265,7 @@ class MPMSolver:
         # lists with their counts, swapped each substep (the node pass zeroes the other count)
         self.block_flags = [wp.zeros(self.n_blocks if self.node_blocks else 0, dtype=int, device=dev) for _ in range(1 if listed else 2)]
         self.block_lists = [wp.zeros(self.n_blocks if listed else 0, dtype=int, device=dev) for _ in range(2)]
+        self.block_bases = [wp.zeros(self.n_blocks if listed else 0, dtype=wp.vec4i, device=dev) for _ in range(2)]
         self.block_counts = [wp.zeros(1, dtype=int, device=dev) for _ in range(2)]
         self._flag_parity = 0
         self.grid_reallocations += 1
@@ -428,9 +429,9 @@ class MPMSolver:
                   outputs=[self.grid_mv, *self._p2g_blocks()], device=dev)
 
     def _p2g_blocks(self):
-        """(flags, list, count) that this substep's P2G marks."""
+        """(flags, list, list's block bases, count) that this substep's P2G marks."""
         p = self._flag_parity
-        return self.block_flags[p % len(self.block_flags)], self.block_lists[p], self.block_counts[p]
+        return self.block_flags[p % len(self.block_flags)], self.block_lists[p], self.block_bases[p], self.block_counts[p]
 
     def _launch_element_stress(self, state: State, carry: int):
         m = self.model
@@ -460,7 +461,7 @@ class MPMSolver:
         body_x = control.body_x if control is not None else self._no_body_x
         body_v = control.body_v if control is not None else self._no_body_x
         p = self._flag_parity
-        flags, block_list, count = self._p2g_blocks()
+        flags, block_list, block_base, count = self._p2g_blocks()
         listed = len(block_list) > 0
         stale = self.block_flags[(1 - p) % len(self.block_flags)]
         if listed:
@@ -475,7 +476,7 @@ class MPMSolver:
             dim=dim,
             inputs=[self.grid_mv, self.col_vw, self.col_n, self.att_vw, m.body_friction, g, dt, self.config.damping,
                     self.config.attachment_override_share, dims, wp.vec3i(*self.block_dims), self.n_blocks,
-                    mode, flags, block_list, count, dim, body_v],
+                    mode, flags, block_list, block_base, count, dim, body_v],
             outputs=[self.grid_v, body_x, stale, self.block_counts[1 - p]],
             device=dev,
         )

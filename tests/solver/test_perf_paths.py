@@ -310,7 +310,7 @@ def test_p2g_flags_every_node_block_it_writes(listed):
     solver.transfer_p2g(state, 1e-4)
     b, bd = model.n_instances, solver.block_dims
     mass = solver.node_mass().reshape((b,) + tuple(solver.dims))
-    flag_array, block_list, count = solver._p2g_blocks()
+    flag_array, block_list, block_base, count = solver._p2g_blocks()
     flags = flag_array.numpy().reshape((b,) + bd).astype(bool)
     massed = np.argwhere(mass > 0)
     assert len(massed) > 100
@@ -322,6 +322,9 @@ def test_p2g_flags_every_node_block_it_writes(listed):
         listed_blocks = block_list.numpy()[: int(count.numpy()[0])]
         assert len(np.unique(listed_blocks)) == len(listed_blocks)
         assert set(listed_blocks.tolist()) == set(np.flatnonzero(flags.ravel()).tolist())
+        # each listed block's instance and first node, as the node pass reads them
+        inst, bi, bj, bk = np.unravel_index(listed_blocks, (b,) + bd)
+        np.testing.assert_array_equal(block_base.numpy()[: len(listed_blocks)], np.stack([inst, 4 * bi, 4 * bj, 4 * bk], axis=1))
 
 
 @pytest.mark.parametrize("listed", [False, True])
