@@ -12,10 +12,13 @@ Before the substeps of a frame:
     edge a third of the radius, dilated by three cubes), compacted into `active` by an exclusive
     prefix sum: ascending sample order, deterministic, no host work.
 After the substeps:
+  * one read-back of the garment state with the fault bits and the sample counts (`read_state`).
   * success checks: non-finite flag, max edge stretch over the judged edges (float64 ratio of
     the float32 length, as the numpy check did) and the deepest non-attached vertex inside the
-    body (winding number), reduced per instance on the device and read back in one go with the
-    garment state, the fault bits and the sample counts (`FrameReadback`).
+    body (winding number), reduced per instance on the device (`launch_checks`). They run a
+    frame late, in the next frame's host part after its body upload, and come back without a
+    wait of their own (`collect_checks`, with that frame's read-back): the depth query (0.37 ms
+    a frame on an H100) then runs while the host selects samples and launches the substeps.
 """
 
 from __future__ import annotations
@@ -306,28 +309,38 @@ def edge_checks(
 
 
 @wp.kernel
-def pack_frame_stats(
+def pack_state(
     n_inst: int,
-    stretch_max: wp.array(dtype=wp.float64),
-    depth_max: wp.array(dtype=float),
-    nonfinite: wp.array(dtype=int),
     fault: wp.array(dtype=int),
     counts: wp.array(dtype=int),
     out: wp.array(dtype=wp.float64),
 ):
-    """One float64 record per frame: [stretch (B), depth (B), non-finite (B), faults (B), active
-    samples, box samples]; resets the accumulators (faults too: solver.read_faults' reset)."""
+    """One float64 record of a step: [faults (B), active samples, box samples]; resets the
+    faults (solver.read_faults' reset)."""
+    for b in range(n_inst):
+        out[b] = wp.float64(fault[b])
+        fault[b] = 0
+    out[n_inst] = wp.float64(counts[0])
+    out[n_inst + 1] = wp.float64(counts[1])
+
+
+@wp.kernel
+def pack_checks(
+    n_inst: int,
+    stretch_max: wp.array(dtype=wp.float64),
+    depth_max: wp.array(dtype=float),
+    nonfinite: wp.array(dtype=int),
+    out: wp.array(dtype=wp.float64),
+):
+    """One float64 record of a frame's checks: [stretch (B), depth (B), non-finite (B)]; resets
+    the accumulators."""
     for b in range(n_inst):
         out[b] = stretch_max[b]
         out[n_inst + b] = wp.float64(depth_max[b])
         out[2 * n_inst + b] = wp.float64(nonfinite[b])
-        out[3 * n_inst + b] = wp.float64(fault[b])
         stretch_max[b] = wp.float64(-1.0)
         depth_max[b] = 0.0
         nonfinite[b] = 0
-        fault[b] = 0
-    out[4 * n_inst] = wp.float64(counts[0])
-    out[4 * n_inst + 1] = wp.float64(counts[1])
 
 
 # --------------------------------------------------------------------------- host drivers
@@ -411,9 +424,11 @@ class FrameDevice:
             self.edges = wp.array(judged_edges.astype(np.int32), dtype=wp.vec2i, device=device)
             self.rest = wp.array(np.ascontiguousarray(judged_rest, dtype=np.float64).reshape(-1), dtype=wp.float64, device=device)
         self.counts = wp.zeros(2, dtype=int, device=device)  # [active samples, box samples]
-        n_out = 4 * b + 2
-        self.out = wp.zeros(n_out, dtype=wp.float64, device=device)
-        self.out_host = wp.zeros(n_out, dtype=wp.float64, device="cpu", pinned=self.cuda)
+        self.state_out = wp.zeros(b + 2, dtype=wp.float64, device=device)  # [faults (B), active samples, box samples]
+        self.state_host = wp.zeros(b + 2, dtype=wp.float64, device="cpu", pinned=self.cuda)
+        self.checks_out = wp.zeros(3 * b, dtype=wp.float64, device=device)  # [stretch (B), depth (B), non-finite (B)]
+        self.checks_host = wp.zeros(3 * b, dtype=wp.float64, device="cpu", pinned=self.cuda)
+        self.checks_done = wp.Event(device) if self.cuda else None  # CPU: the copy has finished when it returns
         self.x_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
         self.v_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
         # sample selection buffers (allocated on first use)
@@ -493,34 +508,48 @@ class FrameDevice:
 
     # ------------------------------------------------------------------ after the substeps
 
-    def checks_and_read(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray):
-        """Checks of state (x, v) on the device, then one read-back: positions and velocities into
-        pos_out / vel_out (B, V, 3), and the per-instance numbers (see pack_frame_stats)."""
-        dev, m = self.device, self.model
-        if self.do_depth:
-            self.probe.ensure_mesh()
-        if self.b * self.nv:
-            wp.launch(vertex_checks, dim=self.b * self.nv,
-                      inputs=[x, self.nv, self.attached, self.probe.mesh.id if self.do_depth else wp.uint64(0), int(self.do_depth),
-                              1.0e6, self.depth, self.depth_max, self.nonfinite], device=dev)
-        if self.n_judged:
-            wp.launch(edge_checks, dim=self.b * self.n_judged,
-                      inputs=[x, self.edges, self.rest, self.nv, self.n_judged, self.stretch_max], device=dev)
-        wp.launch(pack_frame_stats, dim=1, inputs=[self.b, self.stretch_max, self.depth_max, self.nonfinite, fault, self.counts, self.out],
-                  device=dev)
-        wp.copy(self.out_host, self.out)
-        if self.b * self.nv:
+    def read_state(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray):
+        """One read-back of the step's result: positions and velocities into pos_out / vel_out
+        (B, V, 3), the fault bits (reset) and the sample counts (see pack_state)."""
+        dev, b = self.device, self.b
+        wp.launch(pack_state, dim=1, inputs=[b, fault, self.counts, self.state_out], device=dev)
+        wp.copy(self.state_host, self.state_out)
+        if b * self.nv:
             wp.copy(self.x_host, x)
             wp.copy(self.v_host, v)
         wp.synchronize_device(dev)
-        shape = (self.b, self.nv, 3)
+        shape = (b, self.nv, 3)
         pos_out[...] = self.x_host.numpy().reshape(shape)
         vel_out[...] = self.v_host.numpy().reshape(shape)
-        o = self.out_host.numpy().copy()
+        o = self.state_host.numpy().copy()
+        return dict(faults=o[:b].astype(np.int64), n_active=int(o[b]), n_box=int(o[b + 1]))
+
+    def launch_checks(self, x: wp.array, frame: int):
+        """Start the success checks of garment state x at `frame` (the probe holds that frame's
+        body in buffer frame % 2), reduced per instance and copied to the host without waiting:
+        collect_checks reads them. The caller must not change x before they have run (stream
+        order: launch them before the substeps that overwrite it)."""
+        dev = self.device
+        mesh = self.probe.mesh_id(frame) if self.do_depth else wp.uint64(0)
+        if self.b * self.nv:
+            wp.launch(vertex_checks, dim=self.b * self.nv,
+                      inputs=[x, self.nv, self.attached, mesh, int(self.do_depth), 1.0e6, self.depth, self.depth_max, self.nonfinite],
+                      device=dev)
+        if self.n_judged:
+            wp.launch(edge_checks, dim=self.b * self.n_judged,
+                      inputs=[x, self.edges, self.rest, self.nv, self.n_judged, self.stretch_max], device=dev)
+        wp.launch(pack_checks, dim=1, inputs=[self.b, self.stretch_max, self.depth_max, self.nonfinite, self.checks_out], device=dev)
+        wp.copy(self.checks_host, self.checks_out)
+        if self.checks_done is not None:
+            wp.record_event(self.checks_done)
+
+    def collect_checks(self):
+        """The numbers of the last launch_checks: stretch, depth, non-finite flag per instance."""
+        if self.checks_done is not None:
+            wp.synchronize_event(self.checks_done)
+        o = self.checks_host.numpy().copy()
         b = self.b
-        stretch = np.where(self.any_valid, o[:b], 1.0)
-        return dict(stretch=stretch, depth=o[b:2 * b], nonfinite=o[2 * b:3 * b] != 0, faults=o[3 * b:4 * b].astype(np.int64),
-                    n_active=int(o[4 * b]), n_box=int(o[4 * b + 1]))
+        return dict(stretch=np.where(self.any_valid, o[:b], 1.0), depth=o[b:2 * b], nonfinite=o[2 * b:3 * b] != 0)
 
     def vertex_depths(self) -> np.ndarray:
         """(B, V) depths of the last checks (the non-finite fallback reads them)."""

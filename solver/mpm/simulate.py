@@ -68,39 +68,46 @@ def spread_speed(v: np.ndarray, near_body: bool) -> float:
 
 
 class BodyDepthProbe:
-    """Per-frame check of how deep garment vertices sit inside the body (winding number)."""
+    """Per-frame check of how deep garment vertices sit inside the body (winding number).
+
+    Two point buffers, each with its BVH, used by alternate frames (buffer k % 2 holds the body
+    of frame k): simulate_garment writes the next frame's body into one while the checks of the
+    frame before still read the other (FrameDevice.launch_checks runs them a frame late)."""
 
     def __init__(self, body_faces: np.ndarray, n_body_verts: int, device: str):
         self.device = device
         self.enabled = body_faces.shape[0] > 0
         if self.enabled:
-            self.points = wp.zeros(n_body_verts, dtype=wp.vec3, device=device)
+            self.buffers = [wp.zeros(n_body_verts, dtype=wp.vec3, device=device) for _ in range(2)]
             self.indices = wp.array(body_faces.reshape(-1).astype(np.int32), dtype=int, device=device)
-            self.mesh = None
+            self.meshes = [None, None]
+
+    def points(self, frame: int) -> wp.array:
+        """The buffer that holds (or is to hold) the body of `frame`."""
+        return self.buffers[frame % 2]
 
     def depths(self, body_x: np.ndarray, x: wp.array) -> np.ndarray:
         if not self.enabled:
             return np.zeros(len(x))
-        self.points.assign(body_x.astype(np.float32))
-        if self.mesh is None:
-            self.mesh = wp.Mesh(points=self.points, indices=self.indices)
-        else:
-            self.mesh.refit()
+        self.points(0).assign(body_x.astype(np.float32))
         out = wp.zeros(len(x), dtype=float, device=self.device)
-        wp.launch(col.penetration_depth, dim=len(x), inputs=[self.mesh.id, x, 1.0e6, out], device=self.device)
+        wp.launch(col.penetration_depth, dim=len(x), inputs=[self.mesh_id(0), x, 1.0e6, out], device=self.device)
         return out.numpy()
 
-    def ensure_mesh(self):
-        """The BVH over the current `points` (written on the device by the caller): built once, then refit."""
-        if self.mesh is None:
-            self.mesh = wp.Mesh(points=self.points, indices=self.indices)
+    def mesh_id(self, frame: int):
+        """The BVH over the points of `frame` (written on the device by the caller): built once a
+        buffer, then refit."""
+        k = frame % 2
+        if self.meshes[k] is None:
+            self.meshes[k] = wp.Mesh(points=self.buffers[k], indices=self.indices)
         else:
-            self.mesh.refit()
+            self.meshes[k].refit()
+        return self.meshes[k].id
 
 
 # the steps of a frame's host part that simulate_garment times (timing["host_parts_s"]; the rest
 # of host_s is the bookkeeping between them)
-HOST_PARTS = ("frame_start_copy", "fit_grid", "body_frame", "select", "checks_and_read", "record")
+HOST_PARTS = ("frame_start_copy", "fit_grid", "body_frame", "checks", "select", "read_state", "record")
 
 # After the start-up push-out, edges stretched beyond this (a vertex pushed to another side of
 # the body than its neighbours) are shortened back towards their rest length, a few rounds.
@@ -387,7 +394,7 @@ def simulate_garment(
         host_parts[name][n] += time.perf_counter() - t
 
     def record(n, st, x_np):
-        """Success checks of frame n from the device-reduced numbers (st: FrameDevice.checks_and_read)."""
+        """Success checks of frame n from the device-reduced numbers (st: FrameDevice.collect_checks)."""
         d_all = None
         for i in range(b):
             why = []
@@ -409,11 +416,23 @@ def simulate_garment(
                 ok[i, n] = False
                 reasons[i][n] = f"frame {n}: " + "; ".join(why)
 
+    # A frame's checks are launched in the next frame's host part, after its body upload (the
+    # last host wait before the substeps), and read with that frame's state: the device runs them
+    # while the host selects samples and launches the substeps, not while the host waits.
+    step_faults = {}  # frame -> the fault bits of the step into it, applied once its checks are recorded
+
+    def finish_checks(n):
+        record(n, fd.collect_checks(), pos[:, n])
+        f = step_faults.pop(n, None)
+        for i in range(b if f is not None else 0):
+            if int(f[i]) & FAULT_NONFINITE:
+                ok[i, n] = False
+                reasons[i][n] = (reasons[i][n] or f"frame {n}: ") + "; non-finite step result (last finite state kept)"
+
     if fd.do_depth:
-        probe.points.assign(frames[0].astype(np.float32))
-    st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
+        probe.points(0).assign(frames[0].astype(np.float32))
+    fd.read_state(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
     x_np, v_np = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(vel[:, 0])
-    record(0, st, x_np)
     # check_every 0: no host check inside a frame. The grid is sized at the frame's start for
     # the frame's growth; should the garment still reach the grid's edge (G2P's outside-grid
     # fault: a stencil lost nodes), the frame is run again from its start on a grown grid.
@@ -461,7 +480,10 @@ def simulate_garment(
             top = (np.asarray(solver.dims) - 1) * solver.dx
             with host_part("body_frame", n):
                 travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
-                                                                probe.points if fd.do_depth else None)
+                                                                probe.points(n + 1) if fd.do_depth else None)
+            if attempt == 0:
+                with host_part("checks", n):
+                    fd.launch_checks(s0.x, n)  # frame n's, on s0 before the substeps overwrite it
             # samples are laid at the frame's start: keep those the body can carry into the box
             travel = math.sqrt(travel2) * frame_dt
             v_body = math.sqrt(v_body2)
@@ -508,9 +530,9 @@ def simulate_garment(
             wp.synchronize_device(device)
             substep_s[n] += time.perf_counter() - ts  # the substep loop alone, every attempt (device-synchronised)
             substep_cpu_s[n] += time.thread_time() - tsc
-            # checks on the device, then one read-back: garment state, check numbers, faults, counts
-            with host_part("checks_and_read", n):
-                st = fd.checks_and_read(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
+            # one read-back: garment state, faults, sample counts (the checks come a frame later)
+            with host_part("read_state", n):
+                st = fd.read_state(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
             x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
             if not rerun_on_edge or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
                 break
@@ -520,15 +542,13 @@ def simulate_garment(
             n_samples_raw[n] = st["n_box"]
             n_samples_used[n] = st["n_active"]
         with host_part("record", n):
-            record(n + 1, st, x_np)
+            finish_checks(n)
+        step_faults[n + 1] = faults
         frame_s[n] = time.perf_counter() - t0  # the whole frame, checks included
         frame_cpu_s[n] = time.thread_time() - c0  # CPU time of this thread (Warp's CPU kernels run on it)
         host_s[n] = frame_s[n] - substep_s[n]
         for i in range(b):
             f = int(faults[i])
-            if f & FAULT_NONFINITE:
-                ok[i, n + 1] = False
-                reasons[i][n + 1] = (reasons[i][n + 1] or f"frame {n + 1}: ") + "; non-finite step result (last finite state kept)"
             w = []
             if f & FAULT_CFL:
                 w.append("speed clamped to dx/dt")
@@ -537,6 +557,8 @@ def simulate_garment(
             warns[i][n + 1] = "; ".join(w)
         if progress is not None:
             progress(n + 1, n_frames)
+    fd.launch_checks(s0.x, n_frames - 1)  # the last frame's: no next frame to hide them behind
+    finish_checks(n_frames - 1)
     timing = {
         "total_s": time.perf_counter() - t_start,
         "frame_s": frame_s.tolist(),

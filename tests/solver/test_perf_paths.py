@@ -264,21 +264,26 @@ def test_device_selection_keeps_every_sample_that_reaches_garment_mass(monkeypat
 
 
 def test_device_checks_equal_host_checks():
-    """Edge stretch and depth reduced on the device equal the numpy/host probe numbers."""
+    """Edge stretch and depth reduced on the device equal the numpy/host probe numbers, frame by
+    frame with a body that moves (the checks run a frame late, on the body of the frame they
+    check: the probe keeps two frames' bodies)."""
     from solver.mpm.simulate import BodyDepthProbe, edge_stretch
 
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(11, 11, 0.24, 0.24, 0.0)  # through the sphere: vertices inside the body
-    r = simulate_garment(v, f, None, sf, static_frames(sv, 3), 25.0, [CLOTH, CLOTH.replace(density=300.0)], 0.025, 10,
+    frames = np.stack([sv + [0.0, 0.01 * n, 0.0] for n in range(4)])  # rising through the sheet
+    r = simulate_garment(v, f, None, sf, frames, 25.0, [CLOTH, CLOTH.replace(density=300.0)], 0.025, 10,
                          config=SolverConfig(margin_cells=4))
     model = build_model(v, f, [CLOTH, CLOTH.replace(density=300.0)], body_faces=sf)
     probe = BodyDepthProbe(sf, len(sv), "cpu")
     for b in range(2):
-        for n in range(3):
+        for n in range(4):
             x = r.positions[b, n]
             assert r.max_edge_stretch[b, n] == edge_stretch(x, model.edges_np, model.rest_edge_len[b])
-            d = probe.depths(sv, wp.array(x, dtype=wp.vec3))
+            d = probe.depths(frames[n], wp.array(x, dtype=wp.vec3))
             assert r.max_depth[b, n] == float(d.max())
+            if n:  # and not the body of a neighbouring frame
+                assert float(d.max()) != float(probe.depths(frames[n - 1], wp.array(x, dtype=wp.vec3)).max())
     assert not r.ok[:, 0].any() and "inside the body" in r.reasons[0][0]
 
 
