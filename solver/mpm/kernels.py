@@ -544,18 +544,66 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, fx:
 
 
 @wp.func
-def apic_gather(grid_v: wp.array(dtype=wp.vec4), b: int, local: wp.vec3, lane: int, lanes: int, dims: wp.vec3i, dx: float):
+def load_column(grid_v: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, i: int, j: int, dims: wp.vec3i) -> wp.mat33:
+    """The velocities of stencil nodes (i, j, 0..2) as rows (node 0's where a node lies off the
+    grid; add_column weighs those by zero)."""
+    return wp.matrix_from_rows(load_xyz(grid_v, wp.max(node_index(b, base, i, j, 0, dims), 0)),
+                               load_xyz(grid_v, wp.max(node_index(b, base, i, j, 1, dims), 0)),
+                               load_xyz(grid_v, wp.max(node_index(b, base, i, j, 2, dims), 0)))
+
+
+@wp.func
+def add_column(col_v: wp.mat33, i: int, j: int, b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, dims: wp.vec3i,
+               v: wp.vec3, c: wp.mat33, outside: int):
+    """gather_velocity of stencil nodes (i, j, 0..2) from their loaded velocities."""
+    for k in range(3):
+        q = i * 9 + j * 3 + k
+        n, w, d = stencil_node(b, base, fx, wts, q, dims)
+        inside = n >= 0
+        wg = wp.where(inside, w, 0.0) * wp.vec3(col_v[k, 0], col_v[k, 1], col_v[k, 2])
+        v = v + wg
+        c = c + wp.outer(wg, d)
+        outside = wp.where(inside, outside, 1)
+    return v, c, outside
+
+
+@wp.func
+def apic_gather(grid_v: wp.array(dtype=wp.vec4), b: int, local: wp.vec3, lane: int, lanes: int, prefetch: int, dims: wp.vec3i,
+                dx: float):
     """(v, C, outside) of the particle at grid coordinate `local` on instance b's grid: the APIC
-    gather over its 27 stencil nodes. lanes = 1: one thread, constant loops (Warp unrolls them).
-    lanes = 32 (a 32-thread block a particle, CUDA): thread `lane` reads node `lane`, warp
-    shuffles add them up; the sums are valid in lane 0 only."""
+    gather over its 27 stencil nodes. lanes = 1: one thread, constant loops (Warp unrolls them);
+    with `prefetch` the 27 loads are written first and the sums after them (SolverConfig.
+    gather_prefetch). lanes = 32 (a 32-thread block a particle, CUDA): thread `lane` reads node
+    `lane`, warp shuffles add them up; the sums are valid in lane 0 only."""
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
     v = wp.vec3(0.0)
     c = wp.mat33(0.0)
     outside = int(0)
-    if lanes == 1:
+    if lanes == 1 and prefetch != 0:
+        # all 27 loads in flight at once: a gather waits on memory (ncu, H100: two thirds of G2P's
+        # stalls are on its loads, at ~2 warps a multiprocessor), and the compiler left the
+        # accumulating loop with a few loads in flight at a time
+        m00 = load_column(grid_v, b, base, 0, 0, dims)
+        m01 = load_column(grid_v, b, base, 0, 1, dims)
+        m02 = load_column(grid_v, b, base, 0, 2, dims)
+        m10 = load_column(grid_v, b, base, 1, 0, dims)
+        m11 = load_column(grid_v, b, base, 1, 1, dims)
+        m12 = load_column(grid_v, b, base, 1, 2, dims)
+        m20 = load_column(grid_v, b, base, 2, 0, dims)
+        m21 = load_column(grid_v, b, base, 2, 1, dims)
+        m22 = load_column(grid_v, b, base, 2, 2, dims)
+        v, c, outside = add_column(m00, 0, 0, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m01, 0, 1, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m02, 0, 2, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m10, 1, 0, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m11, 1, 1, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m12, 1, 2, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m20, 2, 0, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m21, 2, 1, b, base, fx, wts, dims, v, c, outside)
+        v, c, outside = add_column(m22, 2, 2, b, base, fx, wts, dims, v, c, outside)
+    elif lanes == 1:
         for i in range(3):
             for j in range(3):
                 for k in range(3):
@@ -592,6 +640,7 @@ def g2p_vertices(
     body_x: wp.array(dtype=wp.vec3),
     body_v: wp.array(dtype=wp.vec3),
     lanes: int,
+    prefetch: int,
     clear_force: int,
     x_out: wp.array(dtype=wp.vec3),
     v_out: wp.array(dtype=wp.vec3),
@@ -609,7 +658,7 @@ def g2p_vertices(
     writes the vertex."""
     p, lane = wp.tid()
     b = p // n_verts
-    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, dims, dx)
+    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, prefetch, dims, dx)
     if lane != 0:
         return
     if outside != 0:
@@ -659,6 +708,7 @@ def update_elements(
     n_verts: int,
     n_tris: int,
     lanes: int,
+    prefetch: int,
     volume: wp.array(dtype=float),
     mu: wp.array(dtype=float),
     lam: wp.array(dtype=float),
@@ -676,7 +726,7 @@ def update_elements(
     Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
     e, lane = wp.tid()
     b = e // n_tris
-    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, dims, dx)
+    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, prefetch, dims, dx)
     if lane != 0:
         return
     f = faces[e - b * n_tris]

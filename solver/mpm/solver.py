@@ -93,6 +93,10 @@ class SolverConfig:
     # and warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against
     # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
+    # gather_block 1: write a gather's 27 loads before its sums, so that all are in flight at
+    # once (kernels.apic_gather). None = per device: CUDA on (to be measured), CPU off (its
+    # loads come from cache; the same sums in the same order either way).
+    gather_prefetch: bool | None = None
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -172,6 +176,7 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
+            gather_prefetch=bool(pick(self.gather_prefetch, True, False)),
         )
 
 
@@ -576,6 +581,7 @@ class MPMSolver:
         body_v = control.body_v if follow else self._no_body_x
         fused = bool(self.config.fused_stress)
         lanes = self.gather_block
+        prefetch = int(self.config.gather_prefetch)
         # lanes = 32: a particle's 32 consecutive threads are one hardware warp in any block of a
         # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
         # its threads (32 blocks at most)
@@ -584,7 +590,8 @@ class MPMSolver:
             k.g2p_vertices,
             dim=(m.n_instances * m.n_verts, lanes),
             inputs=[state_in.x, state_in.v, self.grid_v, self.origin, dims, self.dx, dt, v_max, m.n_verts,
-                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, int(fused)],
+                    int(follow), m.vertex_att, m.att_tri, m.att_bary, m.att_offset, m.body_faces, body_x, body_v, lanes, prefetch,
+                    int(fused)],
             outputs=[state_out.x, state_out.v, state_out.affine, self.fault, self.vertex_force],
             device=dev,
             **block,
@@ -595,7 +602,7 @@ class MPMSolver:
                 dim=(m.n_instances * m.n_tris, lanes),
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
-                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, m.elem_volume, m.mu, m.lam,
+                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, prefetch, m.elem_volume, m.mu, m.lam,
                     int(self.config.element_momentum), int(fused),
                 ],
                 outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
