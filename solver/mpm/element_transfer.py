@@ -45,11 +45,12 @@ def scatter_vertex(p: int, lane: int, lanes: int, x: wp.array(dtype=wp.vec3), v:
     m = mass[p]
     momentum = m * v[p] + dt * xyz(force[p])
     affine_momentum = (m * dx) * affine[p]
-    mark_stencil_blocks(block_flags, block_list, block_base, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, d = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
             atomic_add_vec4(grid_mv, n, xyzw(vertex_node_momentum(w, momentum, affine_momentum, d), w * m))
+    # after the atomics, which need nothing back: the flag read's latency then overlaps them
+    mark_stencil_blocks(block_flags, block_list, block_base, block_count, b, base, dims, block_dims, lane, lanes)
 
 
 @wp.func
@@ -83,11 +84,11 @@ def scatter_element(e: int, lane: int, lanes: int, elem_x: wp.array(dtype=wp.vec
     normal_dx = d3[e] * dx
     momentum = m * ve
     affine_momentum = (m * dx) * c
-    mark_stencil_blocks(block_flags, block_list, block_base, block_count, b, base, dims, block_dims, lane, lanes)
     for q in range(lane, 27, lanes):
         n, w, d = stencil_node(b, base, fx, wts, q, dims)
         if n >= 0:
             atomic_add_vec4(grid_mv, n, xyzw(element_node_momentum(w, momentum, affine_momentum, d, normal_dx, s), w * m))
+    mark_stencil_blocks(block_flags, block_list, block_base, block_count, b, base, dims, block_dims, lane, lanes)
 
 
 @wp.kernel
