@@ -658,13 +658,17 @@ def g2p_vertices(
     writes the vertex."""
     p, lane = wp.tid()
     b = p // n_verts
-    v, c, outside = apic_gather(grid_v, b, (x[p] - origin[b]) / dx, lane, lanes, prefetch, dims, dx)
+    xp = x[p]
+    a = int(-1)
+    if follow_body != 0:
+        a = vertex_att[p - b * n_verts]  # read before the gather: its latency then overlaps the gather's
+    v, c, outside = apic_gather(grid_v, b, (xp - origin[b]) / dx, lane, lanes, prefetch, dims, dx)
     if lane != 0:
         return
     if outside != 0:
         wp.atomic_or(fault, b, 4)
     speed = wp.length(v)
-    x_new = x[p]
+    x_new = xp
     if not wp.isfinite(speed) or not wp.isfinite(c[0, 0] + c[1, 1] + c[2, 2] + c[0, 1] + c[1, 2] + c[2, 0] + c[1, 0] + c[2, 1] + c[0, 2]):
         wp.atomic_or(fault, b, 1)
         v = wp.vec3(0.0)
@@ -675,12 +679,10 @@ def g2p_vertices(
             wp.atomic_or(fault, b, 2)
             v = v * (v_max / speed)
             c = wp.mat33(0.0)
-        x_new = x[p] + dt * v
-    if follow_body != 0:
-        a = vertex_att[p - b * n_verts]
-        if a >= 0:
-            x_new = attached_position(body_faces, body_x, att_tri[a], att_bary[a], att_offset[a])
-            v = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
+        x_new = xp + dt * v
+    if a >= 0:
+        x_new = attached_position(body_faces, body_x, att_tri[a], att_bary[a], att_offset[a])
+        v = surface_velocity(body_faces, body_v, att_tri[a], att_bary[a])
     x_out[p] = x_new
     v_out[p] = v
     affine_out[p] = c
@@ -726,18 +728,24 @@ def update_elements(
     Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
     e, lane = wp.tid()
     b = e // n_tris
-    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, prefetch, dims, dx)
-    if lane != 0:
-        return
+    # the element's own data first (two dependent reads: its face, then its vertices): their
+    # latency then overlaps the gather's instead of following it
     f = faces[e - b * n_tris]
     i0 = b * n_verts + f[0]
     i1 = b * n_verts + f[1]
     i2 = b * n_verts + f[2]
-    d = d3[e] + dt * (grad_v * d3[e])
-    elem_x_out[e] = (x_new[i0] + x_new[i1] + x_new[i2]) / 3.0
+    x0 = x_new[i0]
+    x1 = x_new[i1]
+    x2 = x_new[i2]
+    d_old = d3[e]
+    _v, grad_v, _outside = apic_gather(grid_v, b, (elem_x[e] - origin[b]) / dx, lane, lanes, prefetch, dims, dx)
+    if lane != 0:
+        return
+    d = d_old + dt * (grad_v * d_old)
+    elem_x_out[e] = (x0 + x1 + x2) / 3.0
     elem_v_out[e] = (v_new[i0] + v_new[i1] + v_new[i2]) / 3.0
     if isotropic[e] == 0:
-        fh = element_frame(x_new[i0], x_new[i1], x_new[i2], d) * rest_inv[e]
+        fh = element_frame(x0, x1, x2, d) * rest_inv[e]
         q = gram_schmidt_q(fh)
         r = wp.transpose(q) * fh
         r13 = r[0, 2]
@@ -758,7 +766,7 @@ def update_elements(
                 r23 = r23 * s
         d = q * wp.vec3(r13, r23, r33)
     if not wp.isfinite(d[0] + d[1] + d[2]):
-        d = d3[e]
+        d = d_old
     d3_out[e] = d
     if stress_next != 0:
         # the next substep's element stress, from this element's new state (one launch less)
