@@ -65,9 +65,10 @@ class SolverConfig:
     # the override (a clean pinned boundary: the hanging-strip convergence tests need it).
     attachment_override_share: float = 0.5
     # Threads that share one particle's 27-node scatter in P2G (see kernels.py). None = per
-    # device: CPU 1 (the plain loop; its threads run one after another), CUDA 8 (H100,
-    # 2026-12-21, against 9 in two calls: -0.34 and -0.44 ms a frame with the noise control
-    # within 0.1; 6 +0.1, 7 +1.1, 27 and 3 several ms slower; bench/GPU_NOTES.md).
+    # device: CPU 1 (the plain loop; its threads run one after another), CUDA 9 (H100, late on
+    # 2026-12-21, since P2G marks its blocks after its atomics: full runs alternated 3 times,
+    # 21.98 -> 21.83 ms a frame against 8; before that change 8 had been 0.34 and 0.44 faster
+    # than 9; 6 +0.1, 7 +1.1, 27 and 3 several ms slower; bench/GPU_NOTES.md).
     stencil_lanes: int | None = None
     # Threads that share one body sample's (or attached vertex's) scatter in the body splat.
     # None = per device: CUDA 9 (H100, 2026-12-21: 27 lanes +1.2 to +1.8 ms a frame, 18 +0.9 to
@@ -94,9 +95,11 @@ class SolverConfig:
     # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
     # gather_block 1: write a gather's 27 loads before its sums, so that all are in flight at
-    # once (kernels.apic_gather). None = per device: CUDA on (to be measured), CPU off (its
-    # loads come from cache; the same sums in the same order either way).
-    gather_prefetch: bool | None = None
+    # once (kernels.apic_gather; the same sums in the same order). Off: slower on an H100 (late
+    # on 2026-12-21, full runs alternated 3 times: 22.42 against 21.98 ms a frame without it;
+    # the variant over the same frames +0.5 ms), although two thirds of G2P's stalls wait on
+    # its loads: the compiler's own interleaving keeps more of the arithmetic beside them.
+    gather_prefetch: bool = False
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
     # block index arithmetic made the CPU node pass 2x slower on the demo skirt).
@@ -168,7 +171,7 @@ class SolverConfig:
             margin_cells=int(pick(self.margin_cells, 6, 3)),
             recenter_every=int(pick(self.recenter_every, 40, 2)),
             check_every=int(pick(self.check_every, 0, 50)),
-            stencil_lanes=int(pick(self.stencil_lanes, 8, 1)),
+            stencil_lanes=int(pick(self.stencil_lanes, 9, 1)),
             splat_lanes=int(pick(self.splat_lanes, 9, self.stencil_lanes if self.stencil_lanes is not None else 1)),
             node_blocks=node_blocks,
             block_list=bool(pick(self.block_list, True, False)) and node_blocks,
@@ -176,7 +179,6 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
-            gather_prefetch=bool(pick(self.gather_prefetch, True, False)),
         )
 
 

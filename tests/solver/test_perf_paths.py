@@ -356,6 +356,17 @@ def test_stress_computed_in_the_element_update_gives_the_same_motion():
     np.testing.assert_array_equal(a.final_d3, b.final_d3)
 
 
+def test_gathers_with_their_loads_first_give_the_same_motion():
+    """gather_prefetch: the 27 loads of a gather written before its sums (in the same order of
+    sums): bitwise the motion and normal columns of the plain gather."""
+    a = _drop(SolverConfig(gather_prefetch=False), n_frames=4)
+    b = _drop(SolverConfig(gather_prefetch=True), n_frames=4)
+    assert a.success.all() and b.success.all()
+    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.final_d3, b.final_d3)
+
+
 def test_prepared_samples_give_the_same_motion():
     """prepared_samples: each merged collider sample's point, velocity and normal sum computed
     once a substep, then splatted, gives the motion of the splat that sums them per lane."""
