@@ -102,28 +102,6 @@ _WARP_SUM = """
 """
 
 
-# Sum over an aligned group of 4 threads (lane 0 of the group gets it): the plane-split gather,
-# 4 threads a particle. The shuffles name the warp's active threads: a launch of 4 x particles
-# threads can end in a partial warp, whose missing threads exited as whole groups. CPU: the value.
-_GROUP4_SUM = """
-#if defined(__CUDA_ARCH__)
-    const unsigned mask = __activemask();
-    float r = value;
-    r += __shfl_down_sync(mask, r, 2, 4);
-    r += __shfl_down_sync(mask, r, 1, 4);
-    return r;
-#else
-    return value;
-#endif
-"""
-
-
-@wp.func_native(_GROUP4_SUM)
-def group4_sum(value: float) -> float:
-    """Sum of `value` over the calling thread's aligned group of 4, in the group's first thread."""
-    ...
-
-
 @wp.func_native(_WARP_SUM)
 def warp_sum(value: float) -> float:
     """Sum of `value` over the calling warp, in lane 0."""
@@ -566,19 +544,6 @@ def gather_velocity(grid_v: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, fx:
 
 
 @wp.func
-def gather_plane_node(grid_v: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, fx: wp.vec3, wts: wp.mat33, i: int, j: int, k: int,
-                      dims: wp.vec3i, v: wp.vec3, c: wp.mat33, outside: int):
-    """gather_velocity of stencil node (i, j, k) with i known only at run time (the plane split:
-    one select of the i weight, constant j and k)."""
-    n = node_index(b, base, i, j, k, dims)
-    w = axis_weight(wts[0, 0], wts[0, 1], wts[0, 2], i) * wts[1, j] * wts[2, k]
-    inside = n >= 0
-    wg = wp.where(inside, w, 0.0) * load_xyz(grid_v, wp.max(n, 0))
-    d = wp.vec3(float(i), float(j), float(k)) - fx
-    return v + wg, c + wp.outer(wg, d), wp.where(inside, outside, 1)
-
-
-@wp.func
 def load_column(grid_v: wp.array(dtype=wp.vec4), b: int, base: wp.vec3i, i: int, j: int, dims: wp.vec3i) -> wp.mat33:
     """The velocities of stencil nodes (i, j, 0..2) as rows (node 0's where a node lies off the
     grid; add_column weighs those by zero)."""
@@ -638,20 +603,6 @@ def apic_gather(grid_v: wp.array(dtype=wp.vec4), b: int, local: wp.vec3, lane: i
         v, c, outside = add_column(m20, 2, 0, b, base, fx, wts, dims, v, c, outside)
         v, c, outside = add_column(m21, 2, 1, b, base, fx, wts, dims, v, c, outside)
         v, c, outside = add_column(m22, 2, 2, b, base, fx, wts, dims, v, c, outside)
-    elif lanes == 4:
-        # plane split (CUDA): threads 0..2 of a particle's group of 4 gather the stencil's i = 0,
-        # 1, 2 planes, 9 nodes each with constant j, k (unrolled, the 9 loads batched), thread
-        # 3 adds zeros; a third of the chain a particle, then 2 shuffle steps a sum
-        if lane < 3:
-            for j in range(3):
-                for k in range(3):
-                    v, c, outside = gather_plane_node(grid_v, b, base, fx, wts, lane, j, k, dims, v, c, outside)
-        v = wp.vec3(group4_sum(v[0]), group4_sum(v[1]), group4_sum(v[2]))
-        for r in range(3):
-            c[r, 0] = group4_sum(c[r, 0])
-            c[r, 1] = group4_sum(c[r, 1])
-            c[r, 2] = group4_sum(c[r, 2])
-        outside = int(group4_sum(float(outside)))
     elif lanes == 1:
         for i in range(3):
             for j in range(3):

@@ -90,21 +90,15 @@ class SolverConfig:
     # weighted means over the samples within its 1.5 dx support, so 1.5 dx apart still reach it.
     collider_sample_spacing: float = 1.5
     # Threads per particle in the gathers (G2P, element update): 1 = a thread a particle (the
-    # measured path); 4 (CUDA only) = the plane split, three threads gather a third of the
-    # stencil each (one i plane, its 9 loads batched) and two shuffle steps add them (to be
-    # measured); 32 (CUDA only) = one warp a particle, each thread reads one stencil node and
-    # warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against 28.7
-    # ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
+    # measured path); 32 (CUDA only) = one warp a particle, each thread reads one stencil node
+    # and warp shuffles add them. 32 measured 1.7x slower on an H100 (2026-12-21: 48.6 against
+    # 28.7 ms a frame; a tile_sum version was slower on an H200 too, bench/GPU_NOTES.md).
     gather_block: int = 1
-    # The element update's threads per element, where it should differ from G2P's (None: the
-    # same as gather_block): after its gather the element update runs its return mapping and
-    # stress in one thread, which a split leaves in a quarter of a warp's threads.
-    element_gather_block: int | None = None
-    # G2P with gather_block 1: write its 27 loads before its sums, so that all are in flight at
-    # once (kernels.apic_gather; the same sums in the same order). Off (to be measured for G2P
-    # alone): on G2P and the element update together it was slower on an H100 (late on
-    # 2026-12-21, full runs alternated 3 times: 22.42 against 21.98 ms a frame; ncu: G2P 13.1 ->
-    # 12.3 us, the element update 13.3 -> 15.2 us).
+    # gather_block 1: write a gather's 27 loads before its sums, so that all are in flight at
+    # once (kernels.apic_gather; the same sums in the same order). Off: slower on an H100 (late
+    # on 2026-12-21, full runs alternated 3 times: 22.42 against 21.98 ms a frame without it;
+    # the variant over the same frames +0.5 ms), although two thirds of G2P's stalls wait on
+    # its loads: the compiler's own interleaving keeps more of the arithmetic beside them.
     gather_prefetch: bool = False
     # The node pass visits only the 4^3-node blocks that P2G flagged (grid.update_nodes). None =
     # per device: CUDA on (the moving box is mostly empty), CPU off (its box is tight, and the
@@ -214,13 +208,10 @@ class MPMSolver:
         if not self.config.growth_factor > 1.0:
             raise ValueError(f"growth_factor must be > 1, got {self.config.growth_factor}")
         self.gather_block = int(self.config.gather_block)
-        eg = self.config.element_gather_block
-        self.element_gather_block = self.gather_block if eg is None else int(eg)
-        for name, lanes in (("gather_block", self.gather_block), ("element_gather_block", self.element_gather_block)):
-            if lanes not in (1, 4, 32):
-                raise ValueError(f"{name} must be 1, 4 or 32, got {lanes}")
-            if lanes > 1 and not cuda:
-                raise ValueError(f"{name}={lanes} (threads that share a particle's gather) needs a CUDA device, not {self.device}")
+        if self.gather_block not in (1, 32):
+            raise ValueError(f"gather_block must be 1 or 32, got {self.gather_block}")
+        if self.gather_block == 32 and not cuda:
+            raise ValueError(f"gather_block=32 (a warp a particle) needs a CUDA device, not {self.device}")
         if not (32 <= self.config.particle_block <= 1024 and self.config.particle_block % 32 == 0):
             raise ValueError(f"particle_block must be a multiple of 32 in 32..1024, got {self.config.particle_block}")
         # launch options of the thread-a-particle kernels (CUDA only; the CPU runs threads in turn)
@@ -593,8 +584,8 @@ class MPMSolver:
         fused = bool(self.config.fused_stress)
         lanes = self.gather_block
         prefetch = int(self.config.gather_prefetch)
-        # lanes 4 or 32: a particle's consecutive threads share one hardware warp in any block of
-        # a multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
+        # lanes = 32: a particle's 32 consecutive threads are one hardware warp in any block of a
+        # multiple of 32 threads; 128 rather than 32, which would cap a multiprocessor at half
         # its threads (32 blocks at most)
         block = {"block_dim": 128} if lanes > 1 else self._particle_launch
         wp.launch(
@@ -608,18 +599,17 @@ class MPMSolver:
             **block,
         )
         if m.n_tris:
-            e_lanes = self.element_gather_block
             wp.launch(
                 k.update_elements,
-                dim=(m.n_instances * m.n_tris, e_lanes),
+                dim=(m.n_instances * m.n_tris, lanes),
                 inputs=[
                     state_out.x, state_out.v, m.faces, state_in.elem_x, state_in.d3, m.rest_inv, m.gamma, m.kappa, m.friction, m.isotropic,
-                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, e_lanes, 0, m.elem_volume, m.mu, m.lam,
+                    self.grid_v, self.origin, dims, self.dx, dt, m.n_verts, m.n_tris, lanes, prefetch, m.elem_volume, m.mu, m.lam,
                     int(self.config.element_momentum), int(fused),
                 ],
                 outputs=[state_out.elem_x, state_out.elem_v, state_out.d3, self.vertex_force, self.normal_stress, self.elem_grad],
                 device=dev,
-                **({"block_dim": 128} if e_lanes > 1 else self._particle_launch),
+                **block,
             )
         self._stress_of = state_out if fused else None
 

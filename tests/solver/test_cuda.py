@@ -33,16 +33,15 @@ def test_cuda_matches_cpu():
                                     dict(prepared_samples=True, overlap_prepare=False), dict(overlap_prepare=False),
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
                                     dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
-                                    dict(first_box_headroom=1.0), dict(gather_prefetch=True),
-                                    dict(gather_block=4), dict(gather_block=4, element_gather_block=1)])
+                                    dict(first_box_headroom=1.0), dict(gather_prefetch=True)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
     gathers, a separate element-stress launch, 8 threads a particle in P2G instead of 9, a
     re-centring every 10 substeps instead of 40,
     collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
-    frame, the CPU's growth factor, a first box without headroom, G2P's loads written
-    first, the gathers split by stencil plane over 4 threads) move the cloth as the CUDA
+    frame, the CPU's growth factor, a first box without headroom, the gathers' loads written
+    first) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)

@@ -357,8 +357,8 @@ def test_stress_computed_in_the_element_update_gives_the_same_motion():
 
 
 def test_gathers_with_their_loads_first_give_the_same_motion():
-    """gather_prefetch: the 27 loads of G2P's gather written before its sums (in the same order
-    of sums): bitwise the motion and normal columns of the plain gather."""
+    """gather_prefetch: the 27 loads of a gather written before its sums (in the same order of
+    sums): bitwise the motion and normal columns of the plain gather."""
     a = _drop(SolverConfig(gather_prefetch=False), n_frames=4)
     b = _drop(SolverConfig(gather_prefetch=True), n_frames=4)
     assert a.success.all() and b.success.all()
@@ -378,11 +378,11 @@ def test_prepared_samples_give_the_same_motion():
 
 
 @pytest.mark.parametrize("option", [dict(particle_block=48), dict(particle_block=2048), dict(gather_block=32), dict(gather_block=3),
-                                    dict(gather_block=4), dict(element_gather_block=4), dict(element_gather_block=2), dict(stencil_lanes=0), dict(first_box_headroom=0.5),
+                                    dict(stencil_lanes=0), dict(first_box_headroom=0.5),
                                     dict(splat_lanes=28), dict(growth_factor=1.0)])
 def test_launch_shape_settings_are_checked(option):
-    """A launch shape the device cannot run is refused with the setting's name (gather_block 4 and
-    32 need CUDA; a block must be a multiple of a 32-thread warp, at most 1024 threads)."""
+    """A launch shape the device cannot run is refused with the setting's name (gather_block=32
+    needs CUDA; a block must be a multiple of a 32-thread warp, at most 1024 threads)."""
     v, f = sheet(4, 4, 0.1, 0.1, 0.1)
     model = build_model(v, f, [CLOTH])
     with pytest.raises(ValueError, match=next(iter(option))):
