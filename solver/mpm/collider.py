@@ -431,16 +431,6 @@ def prepare_samples(
 
 
 @wp.func
-def add_sample_to_node(col_vw: wp.array(dtype=wp.vec4), col_n: wp.array(dtype=wp.vec4), n: int, node_mass: float, w: float,
-                       mult: float, vel: wp.vec3, nrm: wp.vec3):
-    """A prepared sample's weighted velocity and normal on node n (-1: off the grid), if the node
-    holds garment mass."""
-    if node_mass > 0.0 and n >= 0:
-        atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
-        atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
-
-
-@wp.func
 def splat_prepared_sample(
     slot: int,
     lane: int,
@@ -473,25 +463,13 @@ def splat_prepared_sample(
     base = stencil_base(local)
     fx = local - wp.vec3(float(base[0]), float(base[1]), float(base[2]))
     wts = bspline_weights(fx)
-    if lanes == 9:
-        # three nodes a lane (the CUDA default): their three mass reads issued together, then
-        # the atomics, instead of one read's latency before each node's atomics
-        n0, w0, _d0 = stencil_node(b, base, fx, wts, lane, dims)
-        n1, w1, _d1 = stencil_node(b, base, fx, wts, lane + 9, dims)
-        n2, w2, _d2 = stencil_node(b, base, fx, wts, lane + 18, dims)
-        m0 = grid_mv[wp.max(n0, 0)][3]
-        m1 = grid_mv[wp.max(n1, 0)][3]
-        m2 = grid_mv[wp.max(n2, 0)][3]
-        if mult > 0.0:
-            add_sample_to_node(col_vw, col_n, n0, m0, w0, mult, vel, nrm)
-            add_sample_to_node(col_vw, col_n, n1, m1, w1, mult, vel, nrm)
-            add_sample_to_node(col_vw, col_n, n2, m2, w2, mult, vel, nrm)
-    else:
-        for q in range(lane, 27, lanes):
-            n, w, _dpos = stencil_node(b, base, fx, wts, q, dims)
-            # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
+    for q in range(lane, 27, lanes):
+        n, w, _dpos = stencil_node(b, base, fx, wts, q, dims)
+        # the mass read is unconditional (node 0 off the grid): no branch between a lane's reads
+        if grid_mv[wp.max(n, 0)][3] > 0.0 and n >= 0:
             if mult > 0.0:
-                add_sample_to_node(col_vw, col_n, n, grid_mv[wp.max(n, 0)][3], w, mult, vel, nrm)
+                atomic_add_vec4(col_vw, n, xyzw((w * mult) * vel, w * mult))
+                atomic_add_vec4(col_n, n, xyzw(w * nrm, 0.0))
 
 
 @wp.func

@@ -140,9 +140,10 @@ def update_nodes(
     substep's; the solver swaps them each substep), so no thread clears a flag that another
     still reads.
     use_blocks = 2 (SolverConfig.block_list): the n_threads threads walk the block_count[0]
-    blocks P2G listed (block_list, with each block's instance and first node in block_base), BLOCK^3 nodes each, and clear each listed block's flag (P2G
-    reads flags, this pass does not); thread 0 zeroes spare_count, the other list's count, for
-    the next P2G. The launch does not grow with the box.
+    blocks P2G listed (block_list, with each block's instance and first node in block_base),
+    BLOCK^3 nodes each, and clear each listed block's flag (P2G reads flags, this pass does
+    not); thread 0 zeroes spare_count, the other list's count, for the next P2G. The launch
+    does not grow with the box.
 
     The same launch moves the body to the end of the substep (thread t < len(body_x): x += dt v):
     the splats before it read the body at the start, the G2P after it at the end, and a substep

@@ -344,27 +344,28 @@ def test_block_node_pass_gives_the_same_motion(listed):
     np.testing.assert_array_equal(a.positions, b.positions)
 
 
-def test_stress_computed_in_the_element_update_gives_the_same_motion():
-    """fused_stress: the element update computes the next substep's element forces from its own
-    result, which is the state the next element_stress launch would read: the same motion, and
-    the first substep (no previous update) still gets its forces."""
-    a = _drop(SolverConfig(fused_stress=False), n_frames=4)
-    b = _drop(SolverConfig(fused_stress=True), n_frames=4)
+def _assert_same_drop(option: str):
+    """The 4-frame drop with `option` off and on: both succeed, the sheet moves, and positions
+    and normal columns are bitwise the same."""
+    a = _drop(SolverConfig(**{option: False}), n_frames=4)
+    b = _drop(SolverConfig(**{option: True}), n_frames=4)
     assert a.success.all() and b.success.all()
     assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.final_d3, b.final_d3)
+
+
+def test_stress_computed_in_the_element_update_gives_the_same_motion():
+    """fused_stress: the element update computes the next substep's element forces from its own
+    result, which is the state the next element_stress launch would read: the same motion, and
+    the first substep (no previous update) still gets its forces."""
+    _assert_same_drop("fused_stress")
 
 
 def test_gathers_with_their_loads_first_give_the_same_motion():
     """gather_prefetch: the 27 loads of a gather written before its sums (in the same order of
     sums): bitwise the motion and normal columns of the plain gather."""
-    a = _drop(SolverConfig(gather_prefetch=False), n_frames=4)
-    b = _drop(SolverConfig(gather_prefetch=True), n_frames=4)
-    assert a.success.all() and b.success.all()
-    assert np.abs(a.positions[:, -1] - a.positions[:, 0]).max() > 0.01
-    np.testing.assert_array_equal(a.positions, b.positions)
-    np.testing.assert_array_equal(a.final_d3, b.final_d3)
+    _assert_same_drop("gather_prefetch")
 
 
 def test_prepared_samples_give_the_same_motion():
