@@ -13,6 +13,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import atomic_add_vec4, bspline_weights, face_interpolate, stencil_base, stencil_node, surface_velocity, xyz, xyzw
+from .launch_chain import chain_wait
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -419,6 +420,7 @@ def prepare_samples(
     """Active merged sample a at the body's current position: its point, its velocity and face
     count k (xyz, w), and the sum of its k unit face normals; the same values, in the same order
     of sums, as splat_merged_sample computes in each lane that reaches garment mass."""
+    chain_wait()  # before any memory access (launch_chain)
     a = wp.tid()
     if a >= n_active[0]:
         return
@@ -546,6 +548,7 @@ def splat_body(
     n_sample_slots (B x n_samples, or 0) are merged collider samples, the rest (B x n_att)
     attached vertices; `lanes` threads share a slot's 27-node scatter. With `prepared`, the
     samples' points, velocities and normals come from prepare_samples."""
+    chain_wait()  # before any memory access (launch_chain)
     tid = wp.tid()
     slot = tid // lanes
     lane = tid - slot * lanes

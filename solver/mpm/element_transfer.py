@@ -5,6 +5,7 @@ optionally, their momentum: Jiang et al. 2017 give them mass; SolverConfig.eleme
 import warp as wp
 
 from .kernels import APIC_SCALE, atomic_add_vec4, bspline_weights, mark_stencil_blocks, stencil_base, stencil_node, xyz, xyzw
+from .launch_chain import chain_wait
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -125,6 +126,7 @@ def p2g_particles(
     blocks written are flagged in block_flags (and listed, with SolverConfig.block_list). One launch for both kinds: one kernel boundary
     less per substep, and on the CPU the same order of sums as the vertex pass before the element
     pass."""
+    chain_wait()  # before any memory access (launch_chain)
     tid = wp.tid()
     slot = tid // lanes
     lane = tid - slot * lanes

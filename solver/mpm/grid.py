@@ -12,6 +12,7 @@ import warp as wp
 
 from .collider import project_on_body
 from .kernels import BLOCK, load_vec4, store_vec4, xyz, xyzw
+from .launch_chain import chain_wait
 
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
@@ -24,6 +25,7 @@ def clear_grid(
     col_n: wp.array(dtype=wp.vec4),
     att_vw: wp.array(dtype=wp.vec4),
 ):
+    chain_wait()  # before any memory access (launch_chain)
     n = wp.tid()
     grid_mv[n] = wp.vec4(0.0)
     col_vw[n] = wp.vec4(0.0)
@@ -148,6 +150,7 @@ def update_nodes(
     The same launch moves the body to the end of the substep (thread t < len(body_x): x += dt v):
     the splats before it read the body at the start, the G2P after it at the end, and a substep
     saves a launch for it."""
+    chain_wait()  # before any memory access (launch_chain)
     t = wp.tid()
     if t < body_x.shape[0]:
         body_x[t] = body_x[t] + dt * body_v[t]

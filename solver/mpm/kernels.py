@@ -11,6 +11,8 @@ import os
 import numpy as np
 import warp as wp
 
+from .launch_chain import chain_wait
+
 # no kernel here is differentiated (the physics fit is derivative-free): skip the adjoints
 wp.set_module_options({"enable_backward": False})
 
@@ -400,6 +402,7 @@ def element_stress(
 ):
     """element_forces of every element at the state (x, v, d3). Launched only when the previous
     substep's element update did not already compute them (MPMSolver.transfer_p2g)."""
+    chain_wait()  # before any memory access (launch_chain)
     e = wp.tid()
     b = e // n_tris
     f = faces[e - b * n_tris]
@@ -656,6 +659,7 @@ def g2p_vertices(
     Launch dim (particles, lanes): lanes = 1 is a thread a vertex; lanes = 32 (CUDA, launched
     with 32-thread blocks) shares the 27 stencil reads over a warp (apic_gather), and lane 0
     writes the vertex."""
+    chain_wait()  # before any memory access (launch_chain)
     p, lane = wp.tid()
     b = p // n_verts
     xp = x[p]
@@ -726,6 +730,7 @@ def update_elements(
     """Element particle: x, v = mean of its vertices; d3 <- (I + dt grad v) d3; return mapping.
     With stress_next, then element_forces of the new state (g2p_vertices zeroed vertex_force).
     Launched like g2p_vertices (lanes threads an element, lane 0 writes)."""
+    chain_wait()  # before any memory access (launch_chain)
     e, lane = wp.tid()
     b = e // n_tris
     # the element's own data first (two dependent reads: its face, then its vertices): their
@@ -791,6 +796,7 @@ def particle_bounds(
     every vertex's atomics on the same six addresses (38 us a launch on an H200 for 10k). With
     warp_reduce (CUDA, T a multiple of 32) a warp first reduces its threads' boxes by shuffles
     and its first thread alone adds them: 32 times fewer atomics on those six addresses."""
+    chain_wait()  # before any memory access (launch_chain)
     tid = wp.tid()
     b = tid // threads_per_instance
     t = tid - b * threads_per_instance
@@ -820,6 +826,7 @@ def centre_grid(
     origin: wp.array(dtype=wp.vec3),
 ):
     """Grid origin on the dx lattice so that the garment's box sits in the middle of the grid."""
+    chain_wait()  # before any memory access (launch_chain)
     b = wp.tid()
     o = wp.vec3(0.0)
     for c in range(3):

@@ -581,6 +581,7 @@ def simulate_garment(
         "device": str(device),
         "graph_captures": solver.graph_captures,
         "graph_launches": solver.graph_launches,
+        "graph_chained_edges": solver.chained_edges,  # programmatic edges (SolverConfig.chain_launches)
         "collider_samples_laid_total": int(n_samples_raw.sum()),
         "frame_retries": frame_retries.tolist(),  # frames run again on a grown grid (check_every 0)
         "host_parts_s": {name: t.tolist() for name, t in host_parts.items()},

@@ -12,6 +12,7 @@ from . import collider as col
 from . import element_transfer as et
 from . import grid as gr
 from . import kernels as k
+from .launch_chain import chain_compiled, link_kernel_chain
 from .model import Control, Model, State
 
 # fault bits written by g2p_vertices
@@ -24,6 +25,10 @@ MAX_CACHED_GRAPHS = 4
 # threads an instance of the garment-bounds reduction on CUDA (a multiple of 32: warp shuffles)
 BOUNDS_THREADS = 1024
 assert BOUNDS_THREADS % 32 == 0
+# the kernels that call launch_chain.chain_wait() first: edges between them in a captured chunk
+# may be programmatic (SolverConfig.chain_launches)
+CHAINED_KERNELS = (et.p2g_particles, col.splat_body, col.prepare_samples, gr.update_nodes, gr.clear_grid, k.g2p_vertices,
+                   k.update_elements, k.element_stress, k.particle_bounds, k.centre_grid)
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
 
 
@@ -158,6 +163,12 @@ class SolverConfig:
     # frame on the old defaults but nothing on today's (28.5 without it against 28.7 with it,
     # bench/GPU_NOTES.md 2026-12-21): the gathers it helps wait on latency, not on sectors.
     morton_particles: bool = False
+    # CUDA graphs: the edges between the substep kernels of a captured chunk are programmatic
+    # (Hopper's programmatic dependent launch, solver/mpm/launch_chain.py): the next kernel's
+    # blocks are dispatched while the one before drains and wait on the device for it, instead
+    # of the launch starting after it. Needs a target of sm_90 or later (checked on the device:
+    # off elsewhere). None = on where available; the CPU runs no graphs.
+    chain_launches: bool | None = None
 
     def resolved(self, cuda: bool) -> "SolverConfig":
         """This config with every per-device None replaced by the value for a CUDA device or
@@ -179,6 +190,7 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
+            chain_launches=bool(pick(self.chain_launches, True, False)) and cuda,
         )
 
 
@@ -242,7 +254,11 @@ class MPMSolver:
         self._graphs = {}  # key -> wp.Graph of captured substep chunks (CUDA only; a few, see run_substeps)
         self.graph_captures = 0
         self.graph_launches = 0
+        self.chained_edges = 0  # programmatic edges made in the captured chunks (chain_launches)
         self._cuda = cuda
+        self._chain_keys = None
+        if self.config.chain_launches and self.config.cuda_graphs and chain_compiled(self.device):
+            self._chain_keys = {kern.key for kern in CHAINED_KERNELS}
         if self.config.dense_box is not None:
             lo, hi = (np.asarray(a, dtype=np.float64) for a in self.config.dense_box)
             dims = tuple(int(d) for d in np.ceil((hi - lo) / self.dx).astype(int) + 1)
@@ -679,6 +695,8 @@ class MPMSolver:
             finally:
                 self._prepare_pending = False  # a capture that failed half-way leaves nothing in flight
             graph = cap.graph
+            if self._chain_keys is not None:
+                self.chained_edges += link_kernel_chain(graph, self._chain_keys)
             if len(self._graphs) >= MAX_CACHED_GRAPHS:  # an odd k alternates two keys (parity, buffers)
                 self._graphs.pop(next(iter(self._graphs)))
             self._graphs[key] = graph
