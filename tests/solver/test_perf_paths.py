@@ -471,3 +471,25 @@ def test_point_bounds_and_max_speed_match_the_plain_numpy_reductions():
         want = float(np.sqrt(np.max(np.sum(x.astype(np.float64) ** 2, axis=-1))))
         assert abs(col.max_speed(x) - want) <= 1e-6 * want
     assert col.max_speed(np.zeros((0, 3), np.float32)) == 0.0
+
+
+def test_chained_launches_only_where_the_kernels_wait():
+    """chain_launches is a CUDA graph setting: resolved off on the CPU, and the CPU build of
+    the substep kernels holds no griddepcontrol instruction (launch_chain.chain_compiled), so
+    no solver there looks for programmatic edges. The chained kernels run on the CPU as before
+    (every other test here)."""
+    from solver.mpm import launch_chain
+    from solver.mpm.solver import CHAINED_KERNELS
+    assert SolverConfig().resolved(cuda=False).chain_launches is False
+    assert SolverConfig().resolved(cuda=True).chain_launches is True
+    assert SolverConfig(chain_launches=False).resolved(cuda=True).chain_launches is False
+    assert not launch_chain.chain_compiled("cpu")
+    sv, sf = icosphere(1, 0.08)
+    v, f = sheet(4, 4, 0.2, 0.2, 0.1)
+    solver = MPMSolver(build_model(v, f, CLOTH, body_faces=sf), 0.05, SolverConfig(chain_launches=True))
+    assert solver._chain_keys is None and solver.chained_edges == 0
+    # the symbol names the driver reports map back to these kernels' Warp keys
+    keys = {kern.key for kern in CHAINED_KERNELS}
+    assert launch_chain._warp_key("p2g_particles_7f7f9cac_cuda_kernel_forward") in keys
+    assert launch_chain._warp_key("p2g_particles_7f7f9cac_cuda_kernel_backward") is None
+    assert launch_chain._warp_key("penetration_depth_86f5fe86_cuda_kernel_forward") not in keys
