@@ -182,5 +182,8 @@ def link_kernel_chain(graph: wp.Graph, chained_keys) -> int:
     old = (_EdgeData * m)()
     new = (_EdgeData * m)(*(_EdgeData(_PORT_PROGRAMMATIC, 0, _DEPENDENCY_PROGRAMMATIC) for _ in picked))
     _check(api["cuGraphRemoveDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(old), m), "cuGraphRemoveDependencies")
-    _check(api["cuGraphAddDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(new), m), "cuGraphAddDependencies")
+    result = api["cuGraphAddDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(new), m)
+    if result != 0:  # put the full dependencies back: a graph missing an edge would race
+        _check(api["cuGraphAddDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(old), m), "cuGraphAddDependencies (restoring)")
+        return 0
     return m
