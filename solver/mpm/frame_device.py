@@ -9,8 +9,9 @@ Before the substeps of a frame:
     needs them on the host).
   * collider sample selection (`BodySamples`, the run's merged set): sample world positions, the
     box test and the near-garment test (an occupancy grid of the garment's particles, cube
-    edge a third of the radius, dilated by three cubes), compacted into `active` by an exclusive
-    prefix sum: ascending sample order, deterministic, no host work.
+    edge a third of the radius, dilated by three cubes), listed in `active` in the same launch
+    (one atomic a warp: ascending within a warp on CUDA, ascending throughout on the CPU), no
+    host work.
 After the substeps:
   * one read-back of the garment state with the fault bits and the sample counts (`read_state`).
   * success checks: non-finite flag, max edge stretch over the judged edges (float64 ratio of
@@ -200,6 +201,33 @@ def dilate_along_axis(src: wp.array(dtype=int), span: wp.vec3i, axis: int, reach
     dst[c] = hit
 
 
+# Slot of a kept item in a compacted list: one atomic a warp on CUDA (its kept threads take
+# consecutive slots in thread order, warps in the order they reach the atomic), one a kept item on
+# the CPU, where threads run in turn, so the list is in ascending order there. Every thread of
+# the launch must call it once (the warp's ballot), kept or not.
+_COMPACT_SLOT = """
+#if defined(__CUDA_ARCH__)
+    const unsigned int mask = __activemask();
+    const unsigned int kept = __ballot_sync(mask, keep != 0);
+    const int lane = threadIdx.x & 31;
+    const int leader = __ffs(mask) - 1;
+    int base = 0;
+    if (lane == leader && kept != 0u)
+        base = atomicAdd(wp::address(counter, 0), __popc(kept));
+    base = __shfl_sync(mask, base, leader);
+    return keep != 0 ? base + __popc(kept & ((1u << lane) - 1u)) : -1;
+#else
+    return keep != 0 ? wp::atomic_add(counter, 0, 1) : -1;
+#endif
+"""
+
+
+@wp.func_native(_COMPACT_SLOT)
+def compact_slot(keep: int, counter: wp.array(dtype=int)) -> int:
+    """counter[0]++ for a kept item, returning its slot; -1 for the others."""
+    ...
+
+
 @wp.kernel
 def select_samples(
     sample_face: wp.array(dtype=int),
@@ -213,11 +241,12 @@ def select_samples(
     occ_lo: wp.vec3,
     inv_c: float,
     span: wp.vec3i,
-    keep: wp.array(dtype=int),
+    active: wp.array(dtype=int),
+    n_active: wp.array(dtype=int),
     counts: wp.array(dtype=int),
 ):
-    """keep[s] = sample s (at the frame's start) lies in box +- pad and (use_near) in a dilated
-    occupied cube; counts[1] += box hits."""
+    """Sample s (at the frame's start) is active when it lies in box +- pad and (use_near) in a
+    dilated occupied cube: listed in active[:n_active[0]] (compact_slot); counts[1] += box hits."""
     s = wp.tid()
     p = face_interpolate(body_faces, body_x, sample_face[s], sample_bary[s])
     lo = box[0]
@@ -235,23 +264,9 @@ def select_samples(
                 k = 0
             elif dil[cell] == 0:
                 k = 0
-    keep[s] = k
-
-
-@wp.kernel
-def compact_active(
-    keep: wp.array(dtype=int),
-    offset: wp.array(dtype=int),
-    n: int,
-    active: wp.array(dtype=int),
-    counts: wp.array(dtype=int),
-):
-    """active[offset[s]] = s for kept s (exclusive prefix sum: ascending order); counts[0] = kept."""
-    s = wp.tid()
-    if keep[s] != 0:
-        active[offset[s]] = s
-    if s == n - 1:
-        counts[0] = offset[s] + keep[s]
+    slot = compact_slot(k, n_active)
+    if slot >= 0:
+        active[slot] = s
 
 
 # --------------------------------------------------------------------------- kernels: checks
@@ -312,6 +327,7 @@ def edge_checks(
 def pack_state(
     n_inst: int,
     fault: wp.array(dtype=int),
+    n_active: wp.array(dtype=int),
     counts: wp.array(dtype=int),
     out: wp.array(dtype=wp.float64),
 ):
@@ -320,7 +336,7 @@ def pack_state(
     for b in range(n_inst):
         out[b] = wp.float64(fault[b])
         fault[b] = 0
-    out[n_inst] = wp.float64(counts[0])
+    out[n_inst] = wp.float64(n_active[0])
     out[n_inst + 1] = wp.float64(counts[1])
 
 
@@ -423,7 +439,7 @@ class FrameDevice:
         if self.n_judged:
             self.edges = wp.array(judged_edges.astype(np.int32), dtype=wp.vec2i, device=device)
             self.rest = wp.array(np.ascontiguousarray(judged_rest, dtype=np.float64).reshape(-1), dtype=wp.float64, device=device)
-        self.counts = wp.zeros(2, dtype=int, device=device)  # [active samples, box samples]
+        self.counts = wp.zeros(2, dtype=int, device=device)  # [0 (the active count lives in BodySamples.n_active), box samples]
         self.state_out = wp.zeros(b + 2, dtype=wp.float64, device=device)  # [faults (B), active samples, box samples]
         self.state_host = wp.zeros(b + 2, dtype=wp.float64, device="cpu", pinned=self.cuda)
         self.checks_out = wp.zeros(3 * b, dtype=wp.float64, device=device)  # [stretch (B), depth (B), non-finite (B)]
@@ -431,9 +447,9 @@ class FrameDevice:
         self.checks_done = wp.Event(device) if self.cuda else None  # CPU: the copy has finished when it returns
         self.x_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
         self.v_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
-        # sample selection buffers (allocated on first use)
-        self.keep = None
-        self.offset = None
+        # sample selection: the active count (BodySamples.n_active, from the first select) and
+        # the occupancy buffers (allocated on first use)
+        self.n_active = self.counts
         self.occ = None
         self.dil = None
 
@@ -466,10 +482,9 @@ class FrameDevice:
         """Active samples of the frame into samples.active / samples.n_active (device only)."""
         dev, m = self.device, self.model
         s = samples.size
-        if self.keep is None:
-            self.keep = wp.zeros(s, dtype=int, device=dev)
-            self.offset = wp.zeros(s, dtype=int, device=dev)
+        self.n_active = samples.n_active
         self.counts.zero_()
+        samples.n_active.zero_()
         occ_lo, inv_c, span = wp.vec3(0.0), 1.0, wp.vec3i(1, 1, 1)
         if use_near:
             occ_lo, inv_c, span, _ = self._occupancy(x, x_lo, x_hi, radius)
@@ -478,10 +493,7 @@ class FrameDevice:
                 self.dil = wp.zeros(1, dtype=int, device=dev)
         wp.launch(select_samples, dim=s,
                   inputs=[samples.sample_face, samples.sample_bary, m.body_faces, control.body_x, self.box, wp.float64(pad),
-                          int(use_near), self.dil, occ_lo, inv_c, span, self.keep, self.counts], device=dev)
-        wp.utils.array_scan(self.keep, self.offset, inclusive=False)
-        wp.launch(compact_active, dim=s, inputs=[self.keep, self.offset, s, samples.active, self.counts], device=dev)
-        wp.copy(samples.n_active, self.counts, 0, 0, 1)
+                          int(use_near), self.dil, occ_lo, inv_c, span, samples.active, samples.n_active, self.counts], device=dev)
 
     def _occupancy(self, x: wp.array, x_lo: np.ndarray, x_hi: np.ndarray, radius: float):
         """Occupancy grid (cube edge >= radius / OCC_CUBES_PER_RADIUS) of the garment's
@@ -512,7 +524,7 @@ class FrameDevice:
         """One read-back of the step's result: positions and velocities into pos_out / vel_out
         (B, V, 3), the fault bits (reset) and the sample counts (see pack_state)."""
         dev, b = self.device, self.b
-        wp.launch(pack_state, dim=1, inputs=[b, fault, self.counts, self.state_out], device=dev)
+        wp.launch(pack_state, dim=1, inputs=[b, fault, self.n_active, self.counts, self.state_out], device=dev)
         wp.copy(self.state_host, self.state_out)
         if b * self.nv:
             wp.copy(self.x_host, x)
