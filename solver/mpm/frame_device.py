@@ -12,14 +12,17 @@ Before the substeps of a frame:
     edge a third of the radius, dilated by three cubes), listed in `active` in the same launch
     (one atomic a warp: ascending within a warp on CUDA, ascending throughout on the CPU), no
     host work.
-After the substeps:
-  * one read-back of the garment state with the fault bits and the sample counts (`read_state`).
-  * success checks: non-finite flag, max edge stretch over the judged edges (float64 ratio of
-    the float32 length, as the numpy check did) and the deepest non-attached vertex inside the
-    body (winding number), reduced per instance on the device (`launch_checks`). They run a
-    frame late, in the next frame's host part after its body upload, and come back without a
-    wait of their own (`collect_checks`, with that frame's read-back): the depth query (0.37 ms
-    a frame on an H100) then runs while the host selects samples and launches the substeps.
+After the substeps, both queued by the host behind the substeps it has just launched, so that
+their host calls overlap the device's work:
+  * one read-back of the garment state with the fault bits and the sample counts
+    (`queue_state_read`; `take_state` waits for that copy alone).
+  * success checks of that state: non-finite flag, max edge stretch over the judged edges
+    (float64 ratio of the float32 length, as the numpy check did) and the deepest non-attached
+    vertex inside the body (winding number), reduced per instance on the device
+    (`launch_checks`). They are queued after the read-back, so the depth query (0.37 ms a frame
+    on an H100) runs while the host takes the state and sets up the next frame, and they come
+    back a frame later without a wait of their own (`collect_checks`). Their buffers alternate
+    by frame parity.
 """
 
 from __future__ import annotations
@@ -430,7 +433,9 @@ class FrameDevice:
         self.probe = probe
         self.do_depth = bool(check_depth and probe.enabled)
         self.attached = wp.array(attached.astype(np.int32), dtype=int, device=device)
-        self.depth = wp.zeros(max(b * nv, 1), dtype=float, device=device)
+        # two of each buffer that a frame's checks fill, by frame parity: the checks of a frame's
+        # result are launched before the host has collected those of the frame before
+        self.depth = [wp.zeros(max(b * nv, 1), dtype=float, device=device) for _ in range(2)]
         self.depth_max = wp.zeros(b, dtype=float, device=device)
         self.nonfinite = wp.zeros(b, dtype=int, device=device)
         self.stretch_max = wp.full(b, -1.0, dtype=wp.float64, device=device)
@@ -443,8 +448,10 @@ class FrameDevice:
         self.state_out = wp.zeros(b + 2, dtype=wp.float64, device=device)  # [faults (B), active samples, box samples]
         self.state_host = wp.zeros(b + 2, dtype=wp.float64, device="cpu", pinned=self.cuda)
         self.checks_out = wp.zeros(3 * b, dtype=wp.float64, device=device)  # [stretch (B), depth (B), non-finite (B)]
-        self.checks_host = wp.zeros(3 * b, dtype=wp.float64, device="cpu", pinned=self.cuda)
-        self.checks_done = wp.Event(device) if self.cuda else None  # CPU: the copy has finished when it returns
+        self.checks_host = [wp.zeros(3 * b, dtype=wp.float64, device="cpu", pinned=self.cuda) for _ in range(2)]
+        # CPU: a copy has finished when it returns
+        self.checks_done = [wp.Event(device) if self.cuda else None for _ in range(2)]
+        self.state_done = wp.Event(device) if self.cuda else None
         self.x_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
         self.v_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
         # sample selection: the active count (BodySamples.n_active, from the first select) and
@@ -521,15 +528,32 @@ class FrameDevice:
     # ------------------------------------------------------------------ after the substeps
 
     def read_state(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray):
-        """One read-back of the step's result: positions and velocities into pos_out / vel_out
-        (B, V, 3), the fault bits (reset) and the sample counts (see pack_state)."""
-        dev, b = self.device, self.b
-        wp.launch(pack_state, dim=1, inputs=[b, fault, self.n_active, self.counts, self.state_out], device=dev)
+        """queue_state_read, then take_state."""
+        self.queue_state_read(x, v, fault)
+        return self.take_state(pos_out, vel_out)
+
+    def queue_state_read(self, x: wp.array, v: wp.array, fault: wp.array):
+        """Queue the one read-back of a step's result behind the work issued so far: positions,
+        velocities, the fault bits (reset) and the sample counts (see pack_state)."""
+        dev = self.device
+        wp.launch(pack_state, dim=1, inputs=[self.b, fault, self.n_active, self.counts, self.state_out], device=dev)
         wp.copy(self.state_host, self.state_out)
-        if b * self.nv:
+        if self.b * self.nv:
             wp.copy(self.x_host, x)
             wp.copy(self.v_host, v)
-        wp.synchronize_device(dev)
+        if self.state_done is not None:
+            wp.record_event(self.state_done)
+
+    def wait_state(self):
+        """Wait for the last queue_state_read's copies (only for them: work queued after them runs on)."""
+        if self.state_done is not None:
+            wp.synchronize_event(self.state_done)
+
+    def take_state(self, pos_out: np.ndarray, vel_out: np.ndarray):
+        """The last queue_state_read (waiting for it): positions and velocities into pos_out /
+        vel_out (B, V, 3), the fault bits and the sample counts."""
+        self.wait_state()
+        b = self.b
         shape = (b, self.nv, 3)
         pos_out[...] = self.x_host.numpy().reshape(shape)
         vel_out[...] = self.v_host.numpy().reshape(shape)
@@ -539,30 +563,33 @@ class FrameDevice:
     def launch_checks(self, x: wp.array, frame: int):
         """Start the success checks of garment state x at `frame` (the probe holds that frame's
         body in buffer frame % 2), reduced per instance and copied to the host without waiting:
-        collect_checks reads them. The caller must not change x before they have run (stream
-        order: launch them before the substeps that overwrite it)."""
-        dev = self.device
+        collect_checks(frame) reads them. The caller must not change x before they have run
+        (stream order: launch them before the substeps that overwrite it). The buffers are
+        those of the frame's parity, so the checks of frame n + 1 may be launched before those
+        of frame n are collected."""
+        dev, k = self.device, frame % 2
         mesh = self.probe.mesh_id(frame) if self.do_depth else wp.uint64(0)
         if self.b * self.nv:
             wp.launch(vertex_checks, dim=self.b * self.nv,
-                      inputs=[x, self.nv, self.attached, mesh, int(self.do_depth), 1.0e6, self.depth, self.depth_max, self.nonfinite],
+                      inputs=[x, self.nv, self.attached, mesh, int(self.do_depth), 1.0e6, self.depth[k], self.depth_max, self.nonfinite],
                       device=dev)
         if self.n_judged:
             wp.launch(edge_checks, dim=self.b * self.n_judged,
                       inputs=[x, self.edges, self.rest, self.nv, self.n_judged, self.stretch_max], device=dev)
         wp.launch(pack_checks, dim=1, inputs=[self.b, self.stretch_max, self.depth_max, self.nonfinite, self.checks_out], device=dev)
-        wp.copy(self.checks_host, self.checks_out)
-        if self.checks_done is not None:
-            wp.record_event(self.checks_done)
+        wp.copy(self.checks_host[k], self.checks_out)
+        if self.checks_done[k] is not None:
+            wp.record_event(self.checks_done[k])
 
-    def collect_checks(self):
-        """The numbers of the last launch_checks: stretch, depth, non-finite flag per instance."""
-        if self.checks_done is not None:
-            wp.synchronize_event(self.checks_done)
-        o = self.checks_host.numpy().copy()
+    def collect_checks(self, frame: int):
+        """The numbers of the last launch_checks of `frame`: stretch, depth, non-finite flag per instance."""
+        k = frame % 2
+        if self.checks_done[k] is not None:
+            wp.synchronize_event(self.checks_done[k])
+        o = self.checks_host[k].numpy().copy()
         b = self.b
         return dict(stretch=np.where(self.any_valid, o[:b], 1.0), depth=o[b:2 * b], nonfinite=o[2 * b:3 * b] != 0)
 
-    def vertex_depths(self) -> np.ndarray:
-        """(B, V) depths of the last checks (the non-finite fallback reads them)."""
-        return self.depth.numpy()[: self.b * self.nv].reshape(self.b, self.nv).copy()
+    def vertex_depths(self, frame: int) -> np.ndarray:
+        """(B, V) depths of the last checks of `frame` (the non-finite fallback reads them)."""
+        return self.depth[frame % 2].numpy()[: self.b * self.nv].reshape(self.b, self.nv).copy()

@@ -106,8 +106,9 @@ class BodyDepthProbe:
 
 
 # the steps of a frame's host part that simulate_garment times (timing["host_parts_s"]; the rest
-# of host_s is the bookkeeping between them)
-HOST_PARTS = ("frame_start_copy", "fit_grid", "body_frame", "checks", "select", "read_state", "record")
+# of host_s is the bookkeeping between them), and "queue_after", the host calls queued behind the
+# substeps, which run while the device works and so count in substep_loop_s, not host_s
+HOST_PARTS = ("fit_grid", "body_frame", "select", "queue_after", "read_state", "record")
 
 # After the start-up push-out, edges stretched beyond this (a vertex pushed to another side of
 # the body than its neighbours) are shortened back towards their rest length, a few rounds.
@@ -403,7 +404,7 @@ def simulate_garment(
                 why.append("non-finite positions")
                 stretch[i, n] = edge_stretch(x_np[i], judged_edges, model.rest_edge_len[i][free_edge])
                 if d_all is None:
-                    d_all = fd.vertex_depths() if fd.do_depth else np.zeros((b, n_v))
+                    d_all = fd.vertex_depths(n) if fd.do_depth else np.zeros((b, n_v))
                 depth[i, n] = float(d_all[i].max()) if n_v else 0.0
             else:
                 stretch[i, n] = float(st["stretch"][i])
@@ -416,13 +417,13 @@ def simulate_garment(
                 ok[i, n] = False
                 reasons[i][n] = f"frame {n}: " + "; ".join(why)
 
-    # A frame's checks are launched in the next frame's host part, after its body upload (the
-    # last host wait before the substeps), and read with that frame's state: the device runs them
-    # while the host selects samples and launches the substeps, not while the host waits.
+    # The checks of a frame's result are queued right after the read-back of that result, behind
+    # the substeps: the device runs them while the host takes the state and sets up the next
+    # frame, and the host collects them after the next frame's read-back.
     step_faults = {}  # frame -> the fault bits of the step into it, applied once its checks are recorded
 
     def finish_checks(n):
-        record(n, fd.collect_checks(), pos[:, n])
+        record(n, fd.collect_checks(n), pos[:, n])
         f = step_faults.pop(n, None)
         for i in range(b if f is not None else 0):
             if int(f[i]) & FAULT_NONFINITE:
@@ -432,6 +433,7 @@ def simulate_garment(
     if fd.do_depth:
         probe.points(0).assign(frames[0].astype(np.float32))
     fd.read_state(s0.x, s0.v, solver.fault, pos[:, 0], vel[:, 0])
+    fd.launch_checks(s0.x, 0)
     x_np, v_np = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(vel[:, 0])
     # check_every 0: no host check inside a frame. The grid is sized at the frame's start for
     # the frame's growth; should the garment still reach the grid's edge (G2P's outside-grid
@@ -439,15 +441,15 @@ def simulate_garment(
     in_frame_checks = bool(cfg.check_every)
     # a fixed grid (dense_box) cannot grow: there a re-run would repeat the same frame
     rerun_on_edge = not in_frame_checks and cfg.dense_box is None
-    frame_start = clone_state(s0) if rerun_on_edge else None
+    # each frame's start state, for its re-runs: two, by frame parity, so that the next frame's
+    # start is copied behind the substeps of this one before the host knows whether this one is kept
+    frame_starts = [clone_state(s0), clone_state(s0)] if rerun_on_edge else None
     frame_retries = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
     near_body = model.n_body_faces > 0
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        if frame_start is not None:
-            with host_part("frame_start_copy", n):
-                frame_start.assign(s0)
+        frame_start = frame_starts[n % 2] if frame_starts is not None else None
         x_start, v_start = x_np, v_np
         extra_growth = 0.0
         for attempt in range(MAX_FRAME_RETRIES + 1):
@@ -481,9 +483,6 @@ def simulate_garment(
             with host_part("body_frame", n):
                 travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
                                                                 probe.points(n + 1) if fd.do_depth else None)
-            if attempt == 0:
-                with host_part("checks", n):
-                    fd.launch_checks(s0.x, n)  # frame n's, on s0 before the substeps overwrite it
             # samples are laid at the frame's start: keep those the body can carry into the box
             travel = math.sqrt(travel2) * frame_dt
             v_body = math.sqrt(v_body2)
@@ -527,12 +526,19 @@ def simulate_garment(
                 if k % 2:
                     s0, s1 = s1, s0
                 i += k
-            wp.synchronize_device(device)
-            substep_s[n] += time.perf_counter() - ts  # the substep loop alone, every attempt (device-synchronised)
+            # queued behind the substeps while the device runs them: the read-back of the result
+            # (garment state, faults, sample counts), its checks (collected a frame later) and
+            # its copy as the next frame's start (the copy into the other parity's buffer)
+            with host_part("queue_after", n):
+                fd.queue_state_read(s0.x, s0.v, solver.fault)
+                fd.launch_checks(s0.x, n + 1)
+                if frame_starts is not None:
+                    frame_starts[(n + 1) % 2].assign(s0)
+            fd.wait_state()
+            substep_s[n] += time.perf_counter() - ts  # the substep loop to its read-back, every attempt
             substep_cpu_s[n] += time.thread_time() - tsc
-            # one read-back: garment state, faults, sample counts (the checks come a frame later)
             with host_part("read_state", n):
-                st = fd.read_state(s0.x, s0.v, solver.fault, pos[:, n + 1], vel[:, n + 1])
+                st = fd.take_state(pos[:, n + 1], vel[:, n + 1])
             x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
             if not rerun_on_edge or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
                 break
@@ -557,7 +563,6 @@ def simulate_garment(
             warns[i][n + 1] = "; ".join(w)
         if progress is not None:
             progress(n + 1, n_frames)
-    fd.launch_checks(s0.x, n_frames - 1)  # the last frame's: no next frame to hide them behind
     finish_checks(n_frames - 1)
     timing = {
         "total_s": time.perf_counter() - t_start,
