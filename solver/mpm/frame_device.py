@@ -335,12 +335,16 @@ def pack_state(
     out: wp.array(dtype=wp.float64),
 ):
     """One float64 record of a step: [faults (B), active samples, box samples]; resets the
-    faults (solver.read_faults' reset)."""
+    faults (solver.read_faults' reset) and the sample counts for the next frame's selection
+    (the step's splats have read them)."""
     for b in range(n_inst):
         out[b] = wp.float64(fault[b])
         fault[b] = 0
     out[n_inst] = wp.float64(n_active[0])
     out[n_inst + 1] = wp.float64(counts[1])
+    n_active[0] = 0
+    counts[0] = 0
+    counts[1] = 0
 
 
 @wp.kernel
@@ -489,9 +493,7 @@ class FrameDevice:
         """Active samples of the frame into samples.active / samples.n_active (device only)."""
         dev, m = self.device, self.model
         s = samples.size
-        self.n_active = samples.n_active
-        self.counts.zero_()
-        samples.n_active.zero_()
+        self.n_active = samples.n_active  # zero here: the last queue_state_read reset it and counts
         occ_lo, inv_c, span = wp.vec3(0.0), 1.0, wp.vec3i(1, 1, 1)
         if use_near:
             occ_lo, inv_c, span, _ = self._occupancy(x, x_lo, x_hi, radius)
