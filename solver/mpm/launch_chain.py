@@ -173,8 +173,11 @@ def link_kernel_chain(graph: wp.Graph, chained_keys) -> int:
             chained[node] = symbol is not None and _warp_key(symbol) in keys
         return chained[node]
 
-    picked = [i for i in range(count.value)
-              if data[i].type == 0 and data[i].from_port == 0 and is_chained(src[i]) and is_chained(dst[i])]
+    try:
+        picked = [i for i in range(count.value)
+                  if data[i].type == 0 and data[i].from_port == 0 and is_chained(src[i]) and is_chained(dst[i])]
+    except RuntimeError:  # a node the driver would not describe: leave the graph as captured
+        return 0
     if not picked:
         return 0
     m = len(picked)
