@@ -167,8 +167,10 @@ class SolverConfig:
     # (Hopper's programmatic dependent launch, solver/mpm/launch_chain.py): the next kernel's
     # blocks are dispatched while the one before drains and wait on the device for it, instead
     # of the launch starting after it. Needs a target of sm_90 or later (checked on the device:
-    # off elsewhere). None = on where available; the CPU runs no graphs.
-    chain_launches: bool | None = None
+    # off elsewhere; the CPU runs no graphs). Opt-in until a GPU has run it: written on
+    # 2026-12-22, when no GPU was lent (bench/GPU_NOTES.md); tests/solver/test_cuda.py holds its
+    # check against plain launches and bench_gpu.py its variant.
+    chain_launches: bool = False
 
     def resolved(self, cuda: bool) -> "SolverConfig":
         """This config with every per-device None replaced by the value for a CUDA device or
@@ -190,7 +192,7 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
-            chain_launches=bool(pick(self.chain_launches, True, False)) and cuda,
+            chain_launches=bool(self.chain_launches) and cuda,
         )
 
 

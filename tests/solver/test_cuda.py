@@ -34,7 +34,7 @@ def test_cuda_matches_cpu():
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
                                     dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
                                     dict(first_box_headroom=1.0), dict(gather_prefetch=True),
-                                    dict(chain_launches=False)])
+                                    dict(chain_launches=True)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
     gathers, a separate element-stress launch, 8 threads a particle in P2G instead of 9, a
@@ -42,7 +42,7 @@ def test_cuda_fast_paths_keep_the_motion(option):
     collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
     frame, the CPU's growth factor, a first box without headroom, the gathers' loads written
-    first, graphs without programmatic edges) move the cloth as the CUDA
+    first, graphs with programmatic edges) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
@@ -75,7 +75,7 @@ def test_cuda_graphs_with_odd_chunks_replay_the_plain_launches(option):
 
 @pytest.mark.skipif(not HAS_CUDA or wp.get_device("cuda:0").arch < 90, reason="no CUDA device of sm_90 or later")
 def test_cuda_chained_graphs_wait_for_each_kernel():
-    """With programmatic edges (chain_launches, the default on sm_90) each substep kernel's blocks
+    """With programmatic edges (chain_launches on sm_90) each substep kernel's blocks
     start while the kernel before it drains and must wait on the device for its results: a
     kernel that read its inputs early would move the cloth differently from plain launches, in
     which each kernel starts after the last one ended. A body rises into the sheet, so the
@@ -84,7 +84,7 @@ def test_cuda_chained_graphs_wait_for_each_kernel():
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     frames = np.stack([sv + np.array([0.0, 0.02 * i, 0.0]) for i in range(5)]).astype(np.float32)
     args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40)
-    chained = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4))
+    chained = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, chain_launches=True))
     plain = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, cuda_graphs=False))
     # every substep has at least its four dependent kernel boundaries made programmatic
     assert chained.timing["graph_chained_edges"] >= 4 * 40

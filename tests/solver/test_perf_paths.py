@@ -480,9 +480,9 @@ def test_chained_launches_only_where_the_kernels_wait():
     (every other test here)."""
     from solver.mpm import launch_chain
     from solver.mpm.solver import CHAINED_KERNELS
-    assert SolverConfig().resolved(cuda=False).chain_launches is False
-    assert SolverConfig().resolved(cuda=True).chain_launches is True
-    assert SolverConfig(chain_launches=False).resolved(cuda=True).chain_launches is False
+    assert SolverConfig(chain_launches=True).resolved(cuda=False).chain_launches is False
+    assert SolverConfig(chain_launches=True).resolved(cuda=True).chain_launches is True
+    assert SolverConfig().resolved(cuda=True).chain_launches is False  # opt-in until measured
     assert not launch_chain.chain_compiled("cpu")
     sv, sf = icosphere(1, 0.08)
     v, f = sheet(4, 4, 0.2, 0.2, 0.1)
