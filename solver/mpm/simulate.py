@@ -71,8 +71,9 @@ class BodyDepthProbe:
     """Per-frame check of how deep garment vertices sit inside the body (winding number).
 
     Two point buffers, each with its BVH, used by alternate frames (buffer k % 2 holds the body
-    of frame k): simulate_garment writes the next frame's body into one while the checks of the
-    frame before still read the other (FrameDevice.launch_checks runs them a frame late)."""
+    of frame k): a frame's set-up writes the body of the frame it steps into (k + 1) into one,
+    while the checks of its start state (k), queued behind the last frame's substeps, read the
+    other (FrameDevice.launch_checks)."""
 
     def __init__(self, body_faces: np.ndarray, n_body_verts: int, device: str):
         self.device = device
