@@ -63,6 +63,9 @@ def _probe_chain(out: wp.array(dtype=int)):
     out[0] = _chain_compiled()
 
 
+_compiled_on = {}  # device alias -> the probe's answer (one launch and read a device, not a solver)
+
+
 def chain_compiled(device) -> bool:
     """True when kernels compiled for `device` contain chain_wait's instructions (CUDA, target
     sm_90 or later). Warp compiles every module for a device with the same target, so this
@@ -70,9 +73,11 @@ def chain_compiled(device) -> bool:
     dev = wp.get_device(device)
     if not dev.is_cuda:
         return False
-    out = wp.zeros(1, dtype=int, device=dev)
-    wp.launch(_probe_chain, dim=1, inputs=[out], device=dev)
-    return bool(out.numpy()[0])
+    if dev.alias not in _compiled_on:
+        out = wp.zeros(1, dtype=int, device=dev)
+        wp.launch(_probe_chain, dim=1, inputs=[out], device=dev)
+        _compiled_on[dev.alias] = bool(out.numpy()[0])
+    return _compiled_on[dev.alias]
 
 
 # --------------------------------------------------------------------------- CUDA driver calls
