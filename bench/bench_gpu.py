@@ -67,6 +67,9 @@ def frame_stats(r, warmup):
         "graph_captures": r.timing.get("graph_captures"),
         "graph_launches": r.timing.get("graph_launches"),
         "graph_chained_edges": r.timing.get("graph_chained_edges"),
+        # pipeline_frames: frames set up ahead and kept / run again
+        "frames_ahead": r.timing.get("frames_ahead"),
+        "ahead_misses": r.timing.get("ahead_misses"),
         "success": bool(r.success.all()),
         "first_failure": r.first_failure(0),
         "collider_samples_splatted_max": int(max(r.timing["collider_samples_splatted"])),
@@ -222,7 +225,7 @@ def main():
     # and the levers of 2026-12-21 night (overlap_prepare, first_box_headroom, stencil_lanes 8,
     # recenter_every 40: CUDA defaults), with fused_stress=1 (= the default) as a control of the
     # noise between runs
-    ap.add_argument("--variants", default="chain_launches=1;fused_stress=1;overlap_prepare=0;stencil_lanes=8;gather_prefetch=1;recenter_every=10;"
+    ap.add_argument("--variants", default="chain_launches=1;pipeline_frames=1;chain_launches=1,pipeline_frames=1;fused_stress=1;overlap_prepare=0;stencil_lanes=8;gather_prefetch=1;recenter_every=10;"
                     "fused_stress=0;check_every=50;block_list=0,growth_factor=1.1",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     ap.add_argument("--config", default="",
@@ -302,6 +305,8 @@ def main():
                           "default_sim_ms_same_frames": round(same, 3),
                           "substep_loop_ms_per_frame": st["substep_loop_ms_per_frame"], "success": st["success"],
                           "collider_samples_splatted_max": st["collider_samples_splatted_max"], "frames": k - 1,
+                          "frames_ahead": st["frames_ahead"], "ahead_misses": st["ahead_misses"],
+                          "graph_chained_edges": st["graph_chained_edges"],
                           "max_vertex_diff_vs_default_m": float(np.abs(rv.positions - r.positions[:, :k]).max())})
             print("variant", json.dumps(sweep[-1]), flush=True)
         rec["variants"] = sweep

@@ -22,7 +22,7 @@ their host calls overlap the device's work:
     (`launch_checks`). They are queued after the read-back, so the depth query (0.37 ms a frame
     on an H100) runs while the host takes the state and sets up the next frame, and they come
     back a frame later without a wait of their own (`collect_checks`). Their buffers alternate
-    by frame parity.
+    by frame (CHECK_SLOTS).
 """
 
 from __future__ import annotations
@@ -47,6 +47,9 @@ OCC_CUBES_PER_RADIUS = 3
 
 # layout of the per-frame pre-substep read (float64)
 PRE_TRAVEL2, PRE_VBODY2, PRE_FACES, PRE_SIZE = 0, 1, 2, 3
+# buffers of the success checks, used by frame in turn: a frame's checks are collected after the
+# read-back of the next frame, and the pipelined loop has queued the frame after that by then
+CHECK_SLOTS = 3
 
 
 # --------------------------------------------------------------------------- kernels: body + cull
@@ -432,14 +435,17 @@ class FrameDevice:
         self.used_vertex = wp.zeros(max(nbv, 1), dtype=int, device=device)
         self.box = wp.zeros(2, dtype=wp.vec3d, device=device)
         self.pre = wp.zeros(PRE_SIZE, dtype=wp.float64, device=device)
-        self.pre_host = wp.zeros(PRE_SIZE, dtype=wp.float64, device="cpu", pinned=self.cuda)
+        # by frame parity (a pipelined loop queues a frame's set-up before taking the last one's)
+        self.pre_host = [wp.zeros(PRE_SIZE, dtype=wp.float64, device="cpu", pinned=self.cuda) for _ in range(2)]
+        self.pre_done = [wp.Event(device) if self.cuda else None for _ in range(2)]
         # checks
         self.probe = probe
         self.do_depth = bool(check_depth and probe.enabled)
         self.attached = wp.array(attached.astype(np.int32), dtype=int, device=device)
-        # two of each buffer that a frame's checks fill, by frame parity: the checks of a frame's
-        # result are launched before the host has collected those of the frame before
-        self.depth = [wp.zeros(max(b * nv, 1), dtype=float, device=device) for _ in range(2)]
+        # CHECK_SLOTS of each buffer that a frame's checks fill, by frame: the checks of a frame's
+        # result are launched before the host has collected those of the frame before (and, in the
+        # pipelined loop, of the two frames before)
+        self.depth = [wp.zeros(max(b * nv, 1), dtype=float, device=device) for _ in range(CHECK_SLOTS)]
         self.depth_max = wp.zeros(b, dtype=float, device=device)
         self.nonfinite = wp.zeros(b, dtype=int, device=device)
         self.stretch_max = wp.full(b, -1.0, dtype=wp.float64, device=device)
@@ -450,14 +456,15 @@ class FrameDevice:
             self.rest = wp.array(np.ascontiguousarray(judged_rest, dtype=np.float64).reshape(-1), dtype=wp.float64, device=device)
         self.counts = wp.zeros(2, dtype=int, device=device)  # [0 (the active count lives in BodySamples.n_active), box samples]
         self.state_out = wp.zeros(b + 2, dtype=wp.float64, device=device)  # [faults (B), active samples, box samples]
-        self.state_host = wp.zeros(b + 2, dtype=wp.float64, device="cpu", pinned=self.cuda)
         self.checks_out = wp.zeros(3 * b, dtype=wp.float64, device=device)  # [stretch (B), depth (B), non-finite (B)]
-        self.checks_host = [wp.zeros(3 * b, dtype=wp.float64, device="cpu", pinned=self.cuda) for _ in range(2)]
+        self.checks_host = [wp.zeros(3 * b, dtype=wp.float64, device="cpu", pinned=self.cuda) for _ in range(CHECK_SLOTS)]
         # CPU: a copy has finished when it returns
-        self.checks_done = [wp.Event(device) if self.cuda else None for _ in range(2)]
-        self.state_done = wp.Event(device) if self.cuda else None
-        self.x_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
-        self.v_host = wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda)
+        self.checks_done = [wp.Event(device) if self.cuda else None for _ in range(CHECK_SLOTS)]
+        # the read-back of a step's result, by the parity of the frame it reaches
+        self.state_host = [wp.zeros(b + 2, dtype=wp.float64, device="cpu", pinned=self.cuda) for _ in range(2)]
+        self.state_done = [wp.Event(device) if self.cuda else None for _ in range(2)]
+        self.x_host = [wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda) for _ in range(2)]
+        self.v_host = [wp.zeros(b * nv, dtype=wp.vec3, device="cpu", pinned=self.cuda) for _ in range(2)]
         # sample selection: the active count (BodySamples.n_active, from the first select) and
         # the occupancy buffers (allocated on first use)
         self.n_active = self.counts
@@ -466,14 +473,14 @@ class FrameDevice:
 
     # ------------------------------------------------------------------ before the substeps
 
-    def body_frame(self, n: int, origin: wp.array, top: np.ndarray, reach: float, fps: float, control, end_points):
-        """Frame n -> n+1: collider inputs into control, probe points, face cull. Returns
-        (travel speed^2, v_body^2, faces used), float64, read back in one small copy."""
+    def queue_body_frame(self, n: int, origin: wp.array, top: np.ndarray, reach: float, fps: float, control, end_points):
+        """Frame n -> n+1: collider inputs into control, probe points, face cull, queued on the
+        device; take_body_frame(n) returns their three numbers."""
         dev = self.device
         self.pre.zero_()
         wp.launch(frame_box, dim=1, inputs=[origin, self.b, wp.vec3d(*(float(t) for t in top)), wp.float64(reach), self.box], device=dev)
         if self.body.n_v == 0:
-            return 0.0, 0.0, 0  # no body
+            return
         x0, x1 = self.body.get(n), self.body.get(n + 1)
         m = self.model
         if m.n_body_faces:
@@ -483,9 +490,18 @@ class FrameDevice:
         wp.launch(body_vertices_device, dim=self.body.n_v,
                   inputs=[x0, x1, wp.float64(fps), self.used_vertex, control.body_x, control.body_v,
                           end_points if write_end else control.body_x, int(write_end), self.pre], device=dev)
-        wp.copy(self.pre_host, self.pre)
-        wp.synchronize_device(dev)
-        p = self.pre_host.numpy()
+        wp.copy(self.pre_host[n % 2], self.pre)
+        if self.pre_done[n % 2] is not None:
+            wp.record_event(self.pre_done[n % 2])
+
+    def take_body_frame(self, n: int):
+        """(travel speed^2, v_body^2, faces used) of the last queue_body_frame(n), float64,
+        read back in one small copy (waiting for it alone)."""
+        if self.body.n_v == 0:
+            return 0.0, 0.0, 0  # no body
+        if self.pre_done[n % 2] is not None:
+            wp.synchronize_event(self.pre_done[n % 2])
+        p = self.pre_host[n % 2].numpy()
         return float(p[PRE_TRAVEL2]), float(p[PRE_VBODY2]), int(p[PRE_FACES])
 
     def select(self, samples, x: wp.array, x_lo: np.ndarray, x_hi: np.ndarray, pad: float, radius: float,
@@ -529,37 +545,40 @@ class FrameDevice:
 
     # ------------------------------------------------------------------ after the substeps
 
-    def read_state(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray):
+    def read_state(self, x: wp.array, v: wp.array, fault: wp.array, pos_out: np.ndarray, vel_out: np.ndarray,
+                   frame: int = 0):
         """queue_state_read, then take_state."""
-        self.queue_state_read(x, v, fault)
-        return self.take_state(pos_out, vel_out)
+        self.queue_state_read(x, v, fault, frame)
+        return self.take_state(pos_out, vel_out, frame)
 
-    def queue_state_read(self, x: wp.array, v: wp.array, fault: wp.array):
-        """Queue the one read-back of a step's result behind the work issued so far: positions,
-        velocities, the fault bits (reset) and the sample counts (see pack_state)."""
-        dev = self.device
+    def queue_state_read(self, x: wp.array, v: wp.array, fault: wp.array, frame: int):
+        """Queue the one read-back of a step's result (the state at `frame`) behind the work
+        issued so far: positions, velocities, the fault bits (reset) and the sample counts (see
+        pack_state). Its host buffers are those of the frame's parity, so the read of the next
+        frame may be queued before this one is taken."""
+        dev, k = self.device, frame % 2
         wp.launch(pack_state, dim=1, inputs=[self.b, fault, self.n_active, self.counts, self.state_out], device=dev)
-        wp.copy(self.state_host, self.state_out)
+        wp.copy(self.state_host[k], self.state_out)
         if self.b * self.nv:
-            wp.copy(self.x_host, x)
-            wp.copy(self.v_host, v)
-        if self.state_done is not None:
-            wp.record_event(self.state_done)
+            wp.copy(self.x_host[k], x)
+            wp.copy(self.v_host[k], v)
+        if self.state_done[k] is not None:
+            wp.record_event(self.state_done[k])
 
-    def wait_state(self):
-        """Wait for the last queue_state_read's copies (only for them: work queued after them runs on)."""
-        if self.state_done is not None:
-            wp.synchronize_event(self.state_done)
+    def wait_state(self, frame: int):
+        """Wait for the last queue_state_read(frame)'s copies (only for them: work queued after them runs on)."""
+        if self.state_done[frame % 2] is not None:
+            wp.synchronize_event(self.state_done[frame % 2])
 
-    def take_state(self, pos_out: np.ndarray, vel_out: np.ndarray):
-        """The last queue_state_read (waiting for it): positions and velocities into pos_out /
+    def take_state(self, pos_out: np.ndarray, vel_out: np.ndarray, frame: int):
+        """The last queue_state_read(frame) (waiting for it): positions and velocities into pos_out /
         vel_out (B, V, 3), the fault bits and the sample counts."""
-        self.wait_state()
-        b = self.b
+        self.wait_state(frame)
+        b, k = self.b, frame % 2
         shape = (b, self.nv, 3)
-        pos_out[...] = self.x_host.numpy().reshape(shape)
-        vel_out[...] = self.v_host.numpy().reshape(shape)
-        o = self.state_host.numpy().copy()
+        pos_out[...] = self.x_host[k].numpy().reshape(shape)
+        vel_out[...] = self.v_host[k].numpy().reshape(shape)
+        o = self.state_host[k].numpy().copy()
         return dict(faults=o[:b].astype(np.int64), n_active=int(o[b]), n_box=int(o[b + 1]))
 
     def launch_checks(self, x: wp.array, frame: int):
@@ -567,9 +586,9 @@ class FrameDevice:
         body in buffer frame % 2), reduced per instance and copied to the host without waiting:
         collect_checks(frame) reads them. The caller must not change x before they have run
         (stream order: launch them before the substeps that overwrite it). The buffers are
-        those of the frame's parity, so the checks of frame n + 1 may be launched before those
-        of frame n are collected."""
-        dev, k = self.device, frame % 2
+        those of frame % CHECK_SLOTS, so the checks of frames n + 1 and n + 2 may be launched
+        before those of frame n are collected."""
+        dev, k = self.device, frame % CHECK_SLOTS
         mesh = self.probe.mesh_id(frame) if self.do_depth else wp.uint64(0)
         if self.b * self.nv:
             wp.launch(vertex_checks, dim=self.b * self.nv,
@@ -585,7 +604,7 @@ class FrameDevice:
 
     def collect_checks(self, frame: int):
         """The numbers of the last launch_checks of `frame`: stretch, depth, non-finite flag per instance."""
-        k = frame % 2
+        k = frame % CHECK_SLOTS
         if self.checks_done[k] is not None:
             wp.synchronize_event(self.checks_done[k])
         o = self.checks_host[k].numpy().copy()
@@ -594,4 +613,4 @@ class FrameDevice:
 
     def vertex_depths(self, frame: int) -> np.ndarray:
         """(B, V) depths of the last checks of `frame` (the non-finite fallback reads them)."""
-        return self.depth[frame % 2].numpy()[: self.b * self.nv].reshape(self.b, self.nv).copy()
+        return self.depth[frame % CHECK_SLOTS].numpy()[: self.b * self.nv].reshape(self.b, self.nv).copy()

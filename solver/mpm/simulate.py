@@ -22,6 +22,9 @@ STRETCH_LIMIT = 3.0  # DESIGN.md success definition: no edge beyond 3x its rest 
 # on a grid padded for twice the spread the last attempt reached) before its result is kept with
 # the warning
 MAX_FRAME_RETRIES = 2
+# SolverConfig.pipeline_frames: the frame ahead is set up for a top speed this much above the one
+# the last frame started with (or the body's), so that a frame's result seldom exceeds it
+AHEAD_SPEED_MARGIN = 1.25
 
 
 @dataclasses.dataclass
@@ -442,108 +445,197 @@ def simulate_garment(
     in_frame_checks = bool(cfg.check_every)
     # a fixed grid (dense_box) cannot grow: there a re-run would repeat the same frame
     rerun_on_edge = not in_frame_checks and cfg.dense_box is None
-    # each frame's start state, for its re-runs: two, by frame parity, so that the next frame's
-    # start is copied behind the substeps of this one before the host knows whether this one is kept
-    frame_starts = [clone_state(s0), clone_state(s0)] if rerun_on_edge else None
+    # each frame's start state, for its re-runs, by frame % 3: the next frame's start is copied
+    # behind the substeps of this one before the host knows whether this one is kept, and the
+    # pipelined loop has queued the frame after that too
+    frame_starts = [clone_state(s0) for _ in range(3)] if rerun_on_edge else None
     frame_retries = np.zeros(max(n_frames - 1, 0), dtype=np.int64)
     near_body = model.n_body_faces > 0
+    pipelined = bool(cfg.pipeline_frames) and rerun_on_edge and samples is not None
+    frames_ahead, ahead_misses = 0, 0
+    # the body's top speed per frame over all its vertices (float64, the sums of the device's
+    # body_vertices_device, so the same travel): bounds the culled faces' speed (v_body)
+    body_speed = np.zeros(max(n_frames - 1, 0))
+    if frames.shape[1] and n_frames > 1:
+        d = (frames[1:] - frames[:-1]) * float(fps)
+        body_speed = np.sqrt(((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]).max(axis=1))
+
+    def steps_for(v_top: float) -> int:
+        return max(int(substeps), int(math.ceil(frame_dt / solver.max_dt(v_top) - 1e-9)))
+
+    def set_up(n, x_s, v_s, extra_growth=0.0, grow=False, bound=None):
+        """Frame n's set-up (grid fit, body inputs, sample selection, queued on the device) and
+        its substep count, from its start state (x_s, v_s) or, with `bound` (ahead_bound), from
+        bounds on that state while the frame before still runs. With a bound it returns None,
+        queuing nothing, where the bound could decide a grid growth or the substep count."""
+        if bound is None:
+            v_top, v_spread = col.max_speed(v_s), spread_speed(v_s, True)
+            boxes = x_s
+        else:  # spread_speed(v, True) is max_speed(v)
+            v_top = v_spread = bound["speed"]
+            boxes = bound["corners"]
+        v_garment = v_top + g * frame_dt
+        dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
+        if in_frame_checks:
+            expected_growth = spread_speed(v_s, near_body) * min(frame_dt, cfg.check_every * dt_est)
+        else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
+            # near_body=True even without a body (the full speed, not the relative one): the box
+            # must hold the frame's translation too, as the re-centring comes only every
+            # recenter_every substeps (CUDA 40)
+            expected_growth = v_spread * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
+        if bound is not None:
+            # the culled faces' top speed is at most the whole body's; the substep count only
+            # grows with the speed, so where the bound gives the count of no speed at all (the
+            # request or the elastic bound), the exact speeds give it too. The grid: a frame is
+            # set up ahead only where the last one's start would not grow it (bound_holds checks
+            # that its result does not either: the same decision as the plain loop's).
+            if steps_for(max(v_garment, body_speed[n])) != steps_for(0.0) or \
+                    not solver.fits(bound["start"][:, 0], bound["start"][:, 1], expected_growth):
+                return None
+        reallocations = solver.grid_reallocations
+        with host_part("fit_grid", n):
+            solver.fit_grid(s0, expected_growth=expected_growth, host_x=boxes if bound is None else bound["start"])
+        if grow and solver.grid_reallocations == reallocations:
+            solver.grow_grid(s0)  # the padding already held that much: the edge came from elsewhere
+        # Body faces that can reach any instance's grid during this frame (device: the grid box
+        # from the origins, the face cull, the body's collider inputs and top speeds).
+        reach = v_garment * frame_dt + 2.0 * dx
+        top = (np.asarray(solver.dims) - 1) * solver.dx
+        with host_part("body_frame", n):
+            fd.queue_body_frame(n, solver.origin, top, reach, fps, control, probe.points(n + 1) if fd.do_depth else None)
+            if bound is None:
+                travel2, v_body2, faces_used[n] = fd.take_body_frame(n)
+                travel_speed, v_body = math.sqrt(travel2), math.sqrt(v_body2)
+            else:  # taken with the frame's result (ahead frames)
+                travel_speed = v_body = body_speed[n]
+        # samples are laid at the frame's start: keep those the body can carry into the box
+        travel = travel_speed * frame_dt
+        # A sample splats to nodes within 1.5 dx of it; a garment particle (vertex or element
+        # centroid) reads nodes within 1.5 dx. Over the frame the body moves <= travel, the
+        # garment <= max(its speed, the body's) * frame_dt; +1 dx slack. Farther samples cannot
+        # touch a node that carries garment mass during this frame (and so looser bounds only
+        # select samples that splat nothing: the ahead frames' results are the exact ones).
+        radius = 4.0 * dx + travel + max(v_garment, v_body) * frame_dt
+        if samples is not None:
+            # the run's merged sample set (laid once): this frame's active samples, selected and
+            # compacted on the device (frame_device.FrameDevice.select)
+            xs = boxes.reshape(-1, 3)
+            with host_part("select", n):
+                x_lo, x_hi = col.point_bounds(xs) if xs.size else (np.zeros(3), np.zeros(3))
+                fd.select(samples, s0.x, x_lo, x_hi, travel, radius, bool(cfg.cull_samples and xs.size), control)
+            # CUDA: the splat is launched over the whole set (count on the device, read with the
+            # frame's results); CPU: over the active ones (a read here costs nothing)
+            control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
+        else:
+            n_samples_raw[n] = lay_frame_samples(model, solver, control, frames[n], frames[n + 1], x_s, reach, travel,
+                                                 radius, cfg)
+            n_samples_used[n] = control.n_samples
+        return steps_for(max(v_garment, v_body))
+
+    def run_frame(n, steps):
+        """Queue frame n's substeps, then behind them the read-back of its result (garment state,
+        faults, sample counts), its checks (collected a frame later) and its copy as the next
+        frame's start: the device runs them while the host goes on."""
+        nonlocal s0, s1
+        n_sub[n] = steps
+        dt = frame_dt / steps
+        # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
+        # only host reads inside a frame are the grid-size checks every check_every substeps
+        # (none with check_every 0).
+        chunk = solver.chunk_substeps()
+        ts, tsc = time.perf_counter(), time.thread_time()
+        i = 0
+        while i < steps:
+            if in_frame_checks and i and i % cfg.check_every == 0:
+                # host check of the grid size: the garment may spread, not only translate
+                v_now = spread_speed(s0.v.numpy().reshape(b, n_v, 3), near_body) + g * cfg.check_every * dt
+                solver.fit_grid(s0, expected_growth=v_now * cfg.check_every * dt)
+            k = min(chunk, steps - i, cfg.check_every - i % cfg.check_every if in_frame_checks else chunk)
+            solver.run_substeps(s0, s1, control, dt, k)
+            if k % 2:
+                s0, s1 = s1, s0
+            i += k
+        with host_part("queue_after", n):
+            fd.queue_state_read(s0.x, s0.v, solver.fault, n + 1)
+            fd.launch_checks(s0.x, n + 1)
+            if frame_starts is not None:
+                frame_starts[(n + 1) % 3].assign(s0)
+        substep_s[n] += time.perf_counter() - ts
+        substep_cpu_s[n] += time.thread_time() - tsc
+
+    def take_frame(n):
+        """Wait for frame n's result and take it into pos / vel (n + 1); its fault bits and counts."""
+        ts, tsc = time.perf_counter(), time.thread_time()
+        fd.wait_state(n + 1)
+        substep_s[n] += time.perf_counter() - ts  # the substep loop to its read-back, every attempt
+        substep_cpu_s[n] += time.thread_time() - tsc
+        with host_part("read_state", n):
+            return fd.take_state(pos[:, n + 1], vel[:, n + 1], n + 1)
+
+    def ahead_bound(n, x_s, v_s):
+        """Bounds on frame n's result from its start: the top speed over the frame (the start's,
+        gravity's share added, or the body's, which can carry the garment along, with a quarter
+        more), each instance's box grown by that speed over the frame plus a cell (corners
+        (B, 2, 3)) and the start's boxes. Checked against the result (bound_holds) before the
+        frame after, set up from them, is kept."""
+        speed = AHEAD_SPEED_MARGIN * max(col.max_speed(v_s) + g * frame_dt, body_speed[n])
+        lo, hi = col.point_bounds(x_s)
+        w = speed * frame_dt + dx
+        return dict(speed=speed, corners=np.stack([lo - w, hi + w], axis=1), start=np.stack([lo, hi], axis=1))
+
+    def bound_holds(bound, x_e, v_e) -> bool:
+        """The result x_e, v_e is within the bound, and the plain loop would not grow the grid
+        for the next frame either (fit_grid's test, first attempt)."""
+        lo, hi = col.point_bounds(x_e)
+        growth = spread_speed(v_e, True) * frame_dt + 0.5 * g * frame_dt ** 2
+        return bool(col.max_speed(v_e) <= bound["speed"] and np.all(lo >= bound["corners"][:, 0])
+                    and np.all(hi <= bound["corners"][:, 1]) and solver.fits(lo, hi, growth))
+
+    queued = False  # frame n's set-up and substeps were queued by the frame before (pipelined)
     for n in range(n_frames - 1):
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        frame_start = frame_starts[n % 2] if frame_starts is not None else None
         x_start, v_start = x_np, v_np
+        if not queued:
+            run_frame(n, set_up(n, x_start, v_start))
+        # pipelined: frame n + 1 goes on the device behind frame n, set up from bounds on its result
+        ahead = None
+        if pipelined and n + 2 < n_frames:
+            bound = ahead_bound(n, x_start, v_start)
+            steps_ahead = set_up(n + 1, None, None, bound=bound)
+            if steps_ahead is not None:
+                run_frame(n + 1, steps_ahead)
+                ahead = bound
+        st = take_frame(n)
+        if queued:
+            faces_used[n] = fd.take_body_frame(n)[2]
         extra_growth = 0.0
-        for attempt in range(MAX_FRAME_RETRIES + 1):
-            if attempt:
-                # the last attempt lost stencil nodes at the grid's edge: again from the start, on
-                # a grid padded for twice the spread that attempt reached (its edge slowed it)
-                lo1, hi1 = solver.garment_bounds(s0)
-                s0.assign(frame_start)
-                solver.restart_from(s0)
-                lo0, hi0 = solver.garment_bounds(s0)
-                extra_growth = 2.0 * max(extra_growth, float(((hi1 - lo1) - (hi0 - lo0)).max()), dx)
-                x_np, v_np = x_start, v_start
-            v_garment = col.max_speed(v_np) + g * frame_dt
-            dt_est = min(frame_dt / substeps, solver.max_dt(v_garment))
-            if in_frame_checks:
-                expected_growth = spread_speed(v_np, near_body) * min(frame_dt, cfg.check_every * dt_est)
-            else:  # the whole frame, gravity's share included (the in-frame checks add it as they go)
-                # near_body=True even without a body (the full speed, not the relative one): the box
-                # must hold the frame's translation too, as the re-centring comes only every
-                # recenter_every substeps (CUDA 40)
-                expected_growth = spread_speed(v_np, True) * frame_dt + 0.5 * g * frame_dt ** 2 + extra_growth
-            reallocations = solver.grid_reallocations
-            with host_part("fit_grid", n):
-                solver.fit_grid(s0, expected_growth=expected_growth, host_x=x_np)
-            if attempt and solver.grid_reallocations == reallocations:
-                solver.grow_grid(s0)  # the padding already held that much: the edge came from elsewhere
-            # Body faces that can reach any instance's grid during this frame (device: the grid box
-            # from the origins, the face cull, the body's collider inputs and top speeds).
-            reach = v_garment * frame_dt + 2.0 * dx
-            top = (np.asarray(solver.dims) - 1) * solver.dx
-            with host_part("body_frame", n):
-                travel2, v_body2, faces_used[n] = fd.body_frame(n, solver.origin, top, reach, fps, control,
-                                                                probe.points(n + 1) if fd.do_depth else None)
-            # samples are laid at the frame's start: keep those the body can carry into the box
-            travel = math.sqrt(travel2) * frame_dt
-            v_body = math.sqrt(v_body2)
-            # A sample splats to nodes within 1.5 dx of it; a garment particle (vertex or element
-            # centroid) reads nodes within 1.5 dx. Over the frame the body moves <= travel, the
-            # garment <= max(its speed, the body's) * frame_dt; +1 dx slack. Farther samples cannot
-            # touch a node that carries garment mass during this frame.
-            radius = 4.0 * dx + travel + max(v_garment, v_body) * frame_dt
-            if samples is not None:
-                # the run's merged sample set (laid once): this frame's active samples, selected and
-                # compacted on the device (frame_device.FrameDevice.select)
-                xs = x_np.reshape(-1, 3)
-                with host_part("select", n):
-                    x_lo, x_hi = col.point_bounds(xs) if xs.size else (np.zeros(3), np.zeros(3))
-                    fd.select(samples, s0.x, x_lo, x_hi, travel, radius, bool(cfg.cull_samples and xs.size), control)
-                # CUDA: the splat is launched over the whole set (count on the device, read with the
-                # frame's results); CPU: over the active ones (a read here costs nothing)
-                control.n_samples = samples.size if cuda else int(samples.n_active.numpy()[0])
-            else:
-                n_samples_raw[n] = lay_frame_samples(model, solver, control, frames[n], frames[n + 1], x_np, reach, travel,
-                                                     radius, cfg)
-                n_samples_used[n] = control.n_samples
-            dt_max = solver.max_dt(max(v_garment, v_body))
-            steps = max(int(substeps), int(math.ceil(frame_dt / dt_max - 1e-9)))
-            n_sub[n] = steps
-            dt = frame_dt / steps
-            # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
-            # only host reads inside a frame are the grid-size checks every check_every substeps
-            # (none with check_every 0).
-            chunk = solver.chunk_substeps()
-            ts = time.perf_counter()
-            tsc = time.thread_time()
-            i = 0
-            while i < steps:
-                if in_frame_checks and i and i % cfg.check_every == 0:
-                    # host check of the grid size: the garment may spread, not only translate
-                    v_now = spread_speed(s0.v.numpy().reshape(b, n_v, 3), near_body) + g * cfg.check_every * dt
-                    solver.fit_grid(s0, expected_growth=v_now * cfg.check_every * dt)
-                k = min(chunk, steps - i, cfg.check_every - i % cfg.check_every if in_frame_checks else chunk)
-                solver.run_substeps(s0, s1, control, dt, k)
-                if k % 2:
-                    s0, s1 = s1, s0
-                i += k
-            # queued behind the substeps while the device runs them: the read-back of the result
-            # (garment state, faults, sample counts), its checks (collected a frame later) and
-            # its copy as the next frame's start (the copy into the other parity's buffer)
-            with host_part("queue_after", n):
-                fd.queue_state_read(s0.x, s0.v, solver.fault)
-                fd.launch_checks(s0.x, n + 1)
-                if frame_starts is not None:
-                    frame_starts[(n + 1) % 2].assign(s0)
-            fd.wait_state()
-            substep_s[n] += time.perf_counter() - ts  # the substep loop to its read-back, every attempt
-            substep_cpu_s[n] += time.thread_time() - tsc
-            with host_part("read_state", n):
-                st = fd.take_state(pos[:, n + 1], vel[:, n + 1])
-            x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
-            if not rerun_on_edge or attempt == MAX_FRAME_RETRIES or not np.any(st["faults"] & FAULT_OUTSIDE_GRID):
-                break
+        while rerun_on_edge and frame_retries[n] < MAX_FRAME_RETRIES and np.any(st["faults"] & FAULT_OUTSIDE_GRID):
+            # the last attempt lost stencil nodes at the grid's edge: again from the start, on
+            # a grid padded for twice the spread that attempt reached (its edge slowed it)
             frame_retries[n] += 1
+            if ahead is not None:  # the frame ahead ran on from that attempt's end: back to it
+                s0.assign(frame_starts[(n + 1) % 3])
+                ahead = None
+                ahead_misses += 1
+            lo1, hi1 = solver.garment_bounds(s0)
+            s0.assign(frame_starts[n % 3])
+            solver.restart_from(s0)
+            lo0, hi0 = solver.garment_bounds(s0)
+            extra_growth = 2.0 * max(extra_growth, float(((hi1 - lo1) - (hi0 - lo0)).max()), dx)
+            run_frame(n, set_up(n, x_start, v_start, extra_growth, grow=True))
+            st = take_frame(n)
+        x_np, v_np = np.ascontiguousarray(pos[:, n + 1]), np.ascontiguousarray(vel[:, n + 1])
+        if ahead is not None:
+            if bound_holds(ahead, x_np, v_np):
+                frames_ahead += 1
+            else:  # the frame ahead was set up on a bound that failed: again from its start
+                ahead_misses += 1
+                ahead = None
+                s0.assign(frame_starts[(n + 1) % 3])
+                solver.restart_from(s0)
+                n_sub[n + 1] = 0
+                substep_s[n + 1] = substep_cpu_s[n + 1] = 0.0
         faults = st["faults"]
         if samples is not None:
             n_samples_raw[n] = st["n_box"]
@@ -564,6 +656,7 @@ def simulate_garment(
             warns[i][n + 1] = "; ".join(w)
         if progress is not None:
             progress(n + 1, n_frames)
+        queued = ahead is not None
     finish_checks(n_frames - 1)
     timing = {
         "total_s": time.perf_counter() - t_start,
@@ -590,6 +683,8 @@ def simulate_garment(
         "graph_chained_edges": solver.chained_edges,  # programmatic edges (SolverConfig.chain_launches)
         "collider_samples_laid_total": int(n_samples_raw.sum()),
         "frame_retries": frame_retries.tolist(),  # frames run again on a grown grid (check_every 0)
+        "frames_ahead": frames_ahead,  # frames set up from bounds and kept (pipeline_frames)
+        "ahead_misses": ahead_misses,  # frames set up from bounds that failed, run again
         "host_parts_s": {name: t.tolist() for name, t in host_parts.items()},
     }
     d3 = s0.d3.numpy().reshape(b, model.n_tris, 3)

@@ -171,6 +171,13 @@ class SolverConfig:
     # 2026-12-22, when no GPU was lent (bench/GPU_NOTES.md); tests/solver/test_cuda.py holds its
     # check against plain launches and bench_gpu.py its variant.
     chain_launches: bool = False
+    # simulate_garment queues frame n + 1 (set-up and substeps) before it takes frame n's
+    # result, from bounds on that result (speed, box), so the host's per-frame work runs while
+    # the device runs frame n. Taken only where every bound holds (else frame n + 1 runs again
+    # from its start on the exact values), so the results are those of the plain loop. Needs
+    # check_every 0 (the CUDA default), a grid that can grow, the run's merged samples. Opt-in
+    # until a GPU has run it (written 2026-12-22, bench/GPU_NOTES.md).
+    pipeline_frames: bool = False
 
     def resolved(self, cuda: bool) -> "SolverConfig":
         """This config with every per-device None replaced by the value for a CUDA device or
@@ -343,9 +350,7 @@ class MPMSolver:
             lo, hi = col.point_bounds(host_x)
         else:
             lo, hi = self.garment_bounds(state)
-        extent = (hi - lo).max(axis=0)
-        pad = 2 * (self.margin_cells + 2) + 2 * math.ceil(expected_growth / self.dx)
-        need = np.ceil(extent / self.dx).astype(int) + pad
+        need = self._needed_dims(lo, hi, expected_growth)
         if any(n > d for n, d in zip(need, self.dims)):
             grow = np.maximum(need, np.ceil(np.asarray(self.dims) * self.config.growth_factor).astype(int))
             if self.n_nodes == 0 and self.config.first_box_headroom > 1.0:
@@ -353,6 +358,18 @@ class MPMSolver:
                 grow = need
             self._allocate(tuple(int(g) if d < n else int(d) for g, n, d in zip(grow, need, self.dims)))
         self.recenter(state, measure=False)
+
+    def _needed_dims(self, lo: np.ndarray, hi: np.ndarray, expected_growth: float) -> np.ndarray:
+        """Nodes per axis that garments within (lo, hi) (B, 3) need, margin and growth included."""
+        extent = (hi - lo).max(axis=0)
+        pad = 2 * (self.margin_cells + 2) + 2 * math.ceil(expected_growth / self.dx)
+        return np.ceil(extent / self.dx).astype(int) + pad
+
+    def fits(self, lo: np.ndarray, hi: np.ndarray, expected_growth: float) -> bool:
+        """Whether fit_grid would keep the grid as it is for garments within (lo, hi) (B, 3)."""
+        if self.config.dense_box is not None:
+            return True
+        return self.n_nodes > 0 and all(n <= d for n, d in zip(self._needed_dims(lo, hi, expected_growth), self.dims))
 
     def grow_grid(self, state: State):
         """Every axis growth_factor larger (at least two cells), then re-centred on the garment."""

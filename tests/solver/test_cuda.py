@@ -34,7 +34,8 @@ def test_cuda_matches_cpu():
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
                                     dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
                                     dict(first_box_headroom=1.0), dict(gather_prefetch=True),
-                                    dict(chain_launches=True)])
+                                    dict(chain_launches=True), dict(pipeline_frames=True),
+                                    dict(chain_launches=True, pipeline_frames=True)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
     gathers, a separate element-stress launch, 8 threads a particle in P2G instead of 9, a
@@ -42,7 +43,8 @@ def test_cuda_fast_paths_keep_the_motion(option):
     collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
     frame, the CPU's growth factor, a first box without headroom, the gathers' loads written
-    first, graphs with programmatic edges) move the cloth as the CUDA
+    first, graphs with programmatic edges, each frame queued before the last one's result is
+    taken) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
@@ -112,3 +114,22 @@ def test_cuda_samples_prepared_beside_the_substeps_follow_a_moving_body():
     assert lift.min() > 0.05  # the sphere (0.5 mm a substep) carried the sheet up
     for r in runs[1:]:
         np.testing.assert_allclose(runs[0].positions, r.positions, atol=1e-4)
+
+
+@pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device")
+def test_cuda_pipelined_frames_follow_a_moving_body():
+    """pipeline_frames on the device: each frame's set-up (grid fit, body inputs, sample
+    selection) and substeps are queued before the host has the last frame's result; they must
+    run on that result, not on the buffers as they were when queued. A sphere rises and slides
+    into the sheet, so each frame's collider inputs differ."""
+    sv, sf = icosphere(2, 0.08)
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    frames = np.stack([sv + np.array([0.01 * i, 0.02 * i, 0.0]) for i in range(8)])
+    args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40)
+    piped = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, pipeline_frames=True))
+    plain = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4))
+    assert piped.timing["frames_ahead"] >= 3
+    assert piped.success.all() and plain.success.all()
+    assert np.abs(plain.positions[:, -1] - plain.positions[:, 0]).max() > 0.05  # it moved
+    np.testing.assert_allclose(piped.positions, plain.positions, atol=1e-4)
+    np.testing.assert_allclose(piped.max_depth, plain.max_depth, atol=1e-4)

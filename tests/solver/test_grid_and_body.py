@@ -111,7 +111,7 @@ def test_dense_cube_mode_matches_moving_box():
     assert np.allclose(cube.positions, box.positions, atol=1e-4)
 
 
-def _parting_sheets(monkeypatch, margin, retries=None, dense_box=None):
+def _parting_sheets(monkeypatch, margin, retries=None, dense_box=None, ahead_margin=None, far_body=False, **config):
     """Two small sheets of one garment flying apart at 3 m/s each (falling too), with the
     frame-start growth estimate forced to zero: a margin of 2 cells cannot hold one frame's
     spread (24 cm, about 10 cells)."""
@@ -120,13 +120,19 @@ def _parting_sheets(monkeypatch, margin, retries=None, dense_box=None):
     monkeypatch.setattr(sim, "spread_speed", lambda v, near_body: 0.0)
     if retries is not None:
         monkeypatch.setattr(sim, "MAX_FRAME_RETRIES", retries)
+    if ahead_margin is not None:
+        monkeypatch.setattr(sim, "AHEAD_SPEED_MARGIN", ahead_margin)
     a, f = sheet(4, 4, 0.06, 0.06, 0.0)
     v = np.concatenate([a - [0.05, 0.0, 0.0], a + [0.05, 0.0, 0.0]])
     faces = np.concatenate([f, f + len(a)])
     vel = np.zeros_like(v)
     vel[: len(a), 0], vel[len(a):, 0] = -3.0, 3.0
-    cfg = SolverConfig(margin_cells=margin, check_every=0, dense_box=dense_box)
-    r = simulate_garment(v, faces, None, np.zeros((0, 3), int), np.zeros((3, 0, 3)), 25.0, CLOTH, 0.025, 10, config=cfg,
+    cfg = SolverConfig(margin_cells=margin, check_every=0, dense_box=dense_box, **config)
+    body_faces, body_frames = np.zeros((0, 3), int), np.zeros((3, 0, 3))
+    if far_body:  # a collider 3 m below, which no sample of reaches (the pipelined loop needs one)
+        sv, body_faces = icosphere(1, 0.1, (0.0, -3.0, 0.0))
+        body_frames = static_frames(sv, 3)
+    r = simulate_garment(v, faces, None, body_faces, body_frames, 25.0, CLOTH, 0.025, 10, config=cfg,
                          initial_velocities=vel)
     monkeypatch.undo()
     return r
@@ -149,3 +155,15 @@ def test_a_frame_that_outgrows_its_grid_is_run_again_on_a_larger_one(monkeypatch
     # a fixed grid cannot grow: no re-run (it would repeat the frame), the warning stays
     fixed = _parting_sheets(monkeypatch, margin=2, dense_box=((-0.15, -0.3, -0.1), (0.15, 0.1, 0.1)))
     assert sum(fixed.timing["frame_retries"]) == 0 and any("grid border" in w for w in fixed.warnings[0])
+
+
+def test_a_frame_that_outgrows_its_grid_is_run_again_while_the_next_one_is_queued(monkeypatch):
+    """pipeline_frames with no speed margin: the frame after is queued on the device (set up for
+    a garment that does not spread) before the host sees that this one reached the grid's edge;
+    the re-run drops it, and every result is the plain loop's."""
+    plain = _parting_sheets(monkeypatch, margin=2, far_body=True)
+    piped = _parting_sheets(monkeypatch, margin=2, ahead_margin=0.0, far_body=True, pipeline_frames=True)
+    assert sum(piped.timing["frame_retries"]) >= 1 and piped.timing["ahead_misses"] >= 1
+    assert piped.timing["frame_retries"] == plain.timing["frame_retries"]
+    np.testing.assert_array_equal(plain.positions, piped.positions)
+    assert all(w == "" for w in piped.warnings[0])

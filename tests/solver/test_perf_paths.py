@@ -493,3 +493,48 @@ def test_chained_launches_only_where_the_kernels_wait():
     assert launch_chain._warp_key("p2g_particles_7f7f9cac_cuda_kernel_forward") in keys
     assert launch_chain._warp_key("p2g_particles_7f7f9cac_cuda_kernel_backward") is None
     assert launch_chain._warp_key("penetration_depth_86f5fe86_cuda_kernel_forward") not in keys
+
+
+def _moving_body_drop(n_frames=7, **config):
+    """A sheet dropped onto a sphere that rises and slides under it (0.1 m/s up, 0.25 m/s
+    sideways); the grid settings of the CUDA default (no in-frame checks, a roomy first box)."""
+    sv, sf = icosphere(2, 0.08)
+    frames = np.stack([sv + [0.01 * n, 0.004 * n, 0.0] for n in range(n_frames)])
+    v, f = sheet(9, 9, 0.2, 0.2, 0.1)
+    cfg = SolverConfig(check_every=0, margin_cells=6, first_box_headroom=1.6, growth_factor=1.3, **config)
+    return simulate_garment(v, f, None, sf, frames, 25.0, CLOTH, 0.025, 10, config=cfg)
+
+
+def test_pipelined_frames_give_the_plain_loops_results():
+    """pipeline_frames: each frame is set up from bounds on the last one's result before that
+    result is read; where the bounds hold, that only selects samples that splat nothing, so the
+    motion is bitwise the plain loop's."""
+    plain = _moving_body_drop()
+    piped = _moving_body_drop(pipeline_frames=True)
+    assert plain.success.all() and piped.success.all()
+    assert np.abs(plain.positions[:, -1] - plain.positions[:, 0]).max() > 0.01  # the sheet moved
+    assert plain.timing["frames_ahead"] == plain.timing["ahead_misses"] == 0
+    # frames 1-5 are set up ahead (the last, 6, has no frame after it), most of them kept
+    assert piped.timing["frames_ahead"] >= 3
+    assert piped.timing["frames_ahead"] + piped.timing["ahead_misses"] == len(plain.substeps) - 1
+    np.testing.assert_array_equal(plain.positions, piped.positions)
+    np.testing.assert_array_equal(plain.velocities, piped.velocities)
+    np.testing.assert_array_equal(plain.final_d3, piped.final_d3)
+    np.testing.assert_array_equal(plain.substeps, piped.substeps)
+    np.testing.assert_array_equal(plain.max_depth, piped.max_depth)
+    # the looser bounds select more samples, never fewer
+    assert all(p >= q for p, q in zip(piped.timing["collider_samples_splatted"], plain.timing["collider_samples_splatted"]))
+
+
+def test_pipelined_frames_whose_bounds_fail_are_run_again(monkeypatch):
+    """With no speed margin the bound fails as soon as the sheet moves: each frame set up ahead
+    is dropped and run again from its start on the exact values, with the same results."""
+    from solver.mpm import simulate as sim
+
+    plain = _moving_body_drop()
+    monkeypatch.setattr(sim, "AHEAD_SPEED_MARGIN", 0.0)
+    missed = _moving_body_drop(pipeline_frames=True)
+    assert missed.timing["ahead_misses"] == len(plain.substeps) - 1 and missed.timing["frames_ahead"] == 0
+    np.testing.assert_array_equal(plain.positions, missed.positions)
+    np.testing.assert_array_equal(plain.final_d3, missed.final_d3)
+    assert missed.success.all()
