@@ -463,11 +463,13 @@ def simulate_garment(
     def steps_for(v_top: float) -> int:
         return max(int(substeps), int(math.ceil(frame_dt / solver.max_dt(v_top) - 1e-9)))
 
-    def set_up(n, x_s, v_s, extra_growth=0.0, grow=False, bound=None):
+    def set_up(n, x_s, v_s, extra_growth=0.0, grow=False, bound=None, timed_in=None):
         """Frame n's set-up (grid fit, body inputs, sample selection, queued on the device) and
         its substep count, from its start state (x_s, v_s) or, with `bound` (ahead_bound), from
         bounds on that state while the frame before still runs. With a bound it returns None,
-        queuing nothing, where the bound could decide a grid growth or the substep count."""
+        queuing nothing, where the bound could decide a grid growth or the substep count.
+        timed_in: as run_frame's."""
+        timed_in = n if timed_in is None else timed_in
         if bound is None:
             v_top, v_spread = col.max_speed(v_s), spread_speed(v_s, True)
             boxes = x_s
@@ -493,7 +495,7 @@ def simulate_garment(
                     not solver.fits(bound["start"][:, 0], bound["start"][:, 1], expected_growth):
                 return None
         reallocations = solver.grid_reallocations
-        with host_part("fit_grid", n):
+        with host_part("fit_grid", timed_in):
             solver.fit_grid(s0, expected_growth=expected_growth, host_x=boxes if bound is None else bound["start"])
         if grow and solver.grid_reallocations == reallocations:
             solver.grow_grid(s0)  # the padding already held that much: the edge came from elsewhere
@@ -501,7 +503,7 @@ def simulate_garment(
         # from the origins, the face cull, the body's collider inputs and top speeds).
         reach = v_garment * frame_dt + 2.0 * dx
         top = (np.asarray(solver.dims) - 1) * solver.dx
-        with host_part("body_frame", n):
+        with host_part("body_frame", timed_in):
             fd.queue_body_frame(n, solver.origin, top, reach, fps, control, probe.points(n + 1) if fd.do_depth else None)
             if bound is None:
                 travel2, v_body2, faces_used[n] = fd.take_body_frame(n)
@@ -520,7 +522,7 @@ def simulate_garment(
             # the run's merged sample set (laid once): this frame's active samples, selected and
             # compacted on the device (frame_device.FrameDevice.select)
             xs = boxes.reshape(-1, 3)
-            with host_part("select", n):
+            with host_part("select", timed_in):
                 x_lo, x_hi = col.point_bounds(xs) if xs.size else (np.zeros(3), np.zeros(3))
                 fd.select(samples, s0.x, x_lo, x_hi, travel, radius, bool(cfg.cull_samples and xs.size), control)
             # CUDA: the splat is launched over the whole set (count on the device, read with the
@@ -532,10 +534,12 @@ def simulate_garment(
             n_samples_used[n] = control.n_samples
         return steps_for(max(v_garment, v_body))
 
-    def run_frame(n, steps):
+    def run_frame(n, steps, timed_in=None):
         """Queue frame n's substeps, then behind them the read-back of its result (garment state,
         faults, sample counts), its checks (collected a frame later) and its copy as the next
-        frame's start: the device runs them while the host goes on."""
+        frame's start: the device runs them while the host goes on. The host's time goes to the
+        frame `timed_in` (default n: a frame queued ahead is timed in the one it was queued in)."""
+        timed_in = n if timed_in is None else timed_in
         nonlocal s0, s1
         n_sub[n] = steps
         dt = frame_dt / steps
@@ -555,13 +559,13 @@ def simulate_garment(
             if k % 2:
                 s0, s1 = s1, s0
             i += k
-        with host_part("queue_after", n):
+        with host_part("queue_after", timed_in):
             fd.queue_state_read(s0.x, s0.v, solver.fault, n + 1)
             fd.launch_checks(s0.x, n + 1)
             if frame_starts is not None:
                 frame_starts[(n + 1) % 3].assign(s0)
-        substep_s[n] += time.perf_counter() - ts
-        substep_cpu_s[n] += time.thread_time() - tsc
+        substep_s[timed_in] += time.perf_counter() - ts
+        substep_cpu_s[timed_in] += time.thread_time() - tsc
 
     def take_frame(n):
         """Wait for frame n's result and take it into pos / vel (n + 1); its fault bits and counts."""
@@ -602,9 +606,9 @@ def simulate_garment(
         ahead = None
         if pipelined and n + 2 < n_frames:
             bound = ahead_bound(n, x_start, v_start)
-            steps_ahead = set_up(n + 1, None, None, bound=bound)
+            steps_ahead = set_up(n + 1, None, None, bound=bound, timed_in=n)
             if steps_ahead is not None:
-                run_frame(n + 1, steps_ahead)
+                run_frame(n + 1, steps_ahead, timed_in=n)
                 ahead = bound
         st = take_frame(n)
         if queued:
@@ -635,7 +639,6 @@ def simulate_garment(
                 s0.assign(frame_starts[(n + 1) % 3])
                 solver.restart_from(s0)
                 n_sub[n + 1] = 0
-                substep_s[n + 1] = substep_cpu_s[n + 1] = 0.0
         faults = st["faults"]
         if samples is not None:
             n_samples_raw[n] = st["n_box"]
