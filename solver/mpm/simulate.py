@@ -636,6 +636,9 @@ def simulate_garment(
             else:  # the frame ahead was set up on a bound that failed: again from its start
                 ahead_misses += 1
                 ahead = None
+                # its substeps may still run: the exact set-up may grow the grid, which frees
+                # the arrays and graphs they use (the re-run above waits in garment_bounds)
+                wp.synchronize_device(device)
                 s0.assign(frame_starts[(n + 1) % 3])
                 solver.restart_from(s0)
                 n_sub[n + 1] = 0
