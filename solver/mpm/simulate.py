@@ -539,8 +539,8 @@ def simulate_garment(
         faults, sample counts), its checks (collected a frame later) and its copy as the next
         frame's start: the device runs them while the host goes on. The host's time goes to the
         frame `timed_in` (default n: a frame queued ahead is timed in the one it was queued in)."""
-        timed_in = n if timed_in is None else timed_in
         nonlocal s0, s1
+        timed_in = n if timed_in is None else timed_in
         n_sub[n] = steps
         dt = frame_dt / steps
         # Substeps run in device-only chunks (one re-centring period; a CUDA graph on GPU); the
