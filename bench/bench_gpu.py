@@ -224,8 +224,9 @@ def main():
     # 2026-12-21, bench/GPU_NOTES.md)
     # and the levers of 2026-12-21 night (overlap_prepare, first_box_headroom, stencil_lanes 8,
     # recenter_every 40: CUDA defaults), with fused_stress=1 (= the default) as a control of the
-    # noise between runs
-    ap.add_argument("--variants", default="chain_launches=1;pipeline_frames=1;chain_launches=1,pipeline_frames=1;fused_stress=1;overlap_prepare=0;stencil_lanes=8;gather_prefetch=1;recenter_every=10;"
+    # noise between runs; first the CUDA defaults of 2026-12-22 (chain_launches,
+    # pipeline_frames) turned off, alone and together
+    ap.add_argument("--variants", default="chain_launches=0;pipeline_frames=0;chain_launches=0,pipeline_frames=0;fused_stress=1;overlap_prepare=0;stencil_lanes=8;gather_prefetch=1;recenter_every=10;"
                     "fused_stress=0;check_every=50;block_list=0,growth_factor=1.1",
                     help="';'-separated SolverConfig overrides (key=value,...) timed against the default on the box grid")
     ap.add_argument("--config", default="",

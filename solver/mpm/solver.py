@@ -167,17 +167,19 @@ class SolverConfig:
     # (Hopper's programmatic dependent launch, solver/mpm/launch_chain.py): the next kernel's
     # blocks are dispatched while the one before drains and wait on the device for it, instead
     # of the launch starting after it. Needs a target of sm_90 or later (checked on the device:
-    # off elsewhere; the CPU runs no graphs). Opt-in until a GPU has run it: written on
-    # 2026-12-22, when no GPU was lent (bench/GPU_NOTES.md); tests/solver/test_cuda.py holds its
-    # check against plain launches and bench_gpu.py its variant.
-    chain_launches: bool = False
+    # off elsewhere; the CPU runs no graphs). CUDA default since 2026-12-22: 21.19 -> 19.67 ms a
+    # frame on an H100 (bench dress, medians of 3 alternated runs, bench/GPU_NOTES.md);
+    # tests/solver/test_cuda.py holds its check against plain launches.
+    chain_launches: bool | None = None
     # simulate_garment queues frame n + 1 (set-up and substeps) before it takes frame n's
     # result, from bounds on that result (speed, box), so the host's per-frame work runs while
     # the device runs frame n. Taken only where every bound holds (else frame n + 1 runs again
     # from its start on the exact values), so the results are those of the plain loop. Needs
-    # check_every 0 (the CUDA default), a grid that can grow, the run's merged samples. Opt-in
-    # until a GPU has run it (written 2026-12-22, bench/GPU_NOTES.md).
-    pipeline_frames: bool = False
+    # check_every 0 (the CUDA default), a grid that can grow, the run's merged samples. CUDA
+    # default since 2026-12-22: 21.19 -> 20.61 ms a frame alone, 19.67 -> 19.21 with
+    # chain_launches (H100, bench/GPU_NOTES.md). Off on the CPU, whose kernels run in the launch
+    # (nothing to overlap).
+    pipeline_frames: bool | None = None
 
     def resolved(self, cuda: bool) -> "SolverConfig":
         """This config with every per-device None replaced by the value for a CUDA device or
@@ -199,7 +201,8 @@ class SolverConfig:
             growth_factor=float(pick(self.growth_factor, 1.3, 1.1)),
             overlap_prepare=bool(pick(self.overlap_prepare, True, False)) and cuda,
             first_box_headroom=float(pick(self.first_box_headroom, 1.6, 1.0)),
-            chain_launches=bool(self.chain_launches) and cuda,
+            chain_launches=bool(pick(self.chain_launches, True, False)) and cuda,
+            pipeline_frames=bool(pick(self.pipeline_frames, True, False)),
         )
 
 

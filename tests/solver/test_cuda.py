@@ -34,8 +34,8 @@ def test_cuda_matches_cpu():
                                     dict(block_list=False), dict(node_blocks=False), dict(particle_block=256),
                                     dict(morton_particles=True), dict(check_every=50), dict(growth_factor=1.1),
                                     dict(first_box_headroom=1.0), dict(gather_prefetch=True),
-                                    dict(chain_launches=True), dict(pipeline_frames=True),
-                                    dict(chain_launches=True, pipeline_frames=True)])
+                                    dict(chain_launches=False), dict(pipeline_frames=False),
+                                    dict(chain_launches=False, pipeline_frames=False)])
 def test_cuda_fast_paths_keep_the_motion(option):
     """The GPU-only and opt-in paths, and the CUDA defaults turned off (a warp a particle in the
     gathers, a separate element-stress launch, 8 threads a particle in P2G instead of 9, a
@@ -43,8 +43,8 @@ def test_cuda_fast_paths_keep_the_motion(option):
     collider samples prepared in line or summed per lane instead of on a second stream,
     the node pass over every box node or every flagged block, Warp's default block size, the Morton renumbering, host grid checks inside a
     frame, the CPU's growth factor, a first box without headroom, the gathers' loads written
-    first, graphs with programmatic edges, each frame queued before the last one's result is
-    taken) move the cloth as the CUDA
+    first, graphs without programmatic edges, each frame queued only once the last one's result
+    is taken) move the cloth as the CUDA
     defaults do, to float accumulation order."""
     sv, sf = icosphere(2, 0.08)
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
@@ -86,7 +86,7 @@ def test_cuda_chained_graphs_wait_for_each_kernel():
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     frames = np.stack([sv + np.array([0.0, 0.02 * i, 0.0]) for i in range(5)]).astype(np.float32)
     args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40)
-    chained = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, chain_launches=True))
+    chained = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4))  # the CUDA default
     plain = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, cuda_graphs=False))
     # every substep has at least its four dependent kernel boundaries made programmatic
     assert chained.timing["graph_chained_edges"] >= 4 * 40
@@ -126,8 +126,8 @@ def test_cuda_pipelined_frames_follow_a_moving_body():
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     frames = np.stack([sv + np.array([0.01 * i, 0.02 * i, 0.0]) for i in range(8)])
     args = (v, f, None, sf, frames, 25.0, CLOTH, 0.025, 40)
-    piped = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, pipeline_frames=True))
-    plain = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4))
+    piped = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4))  # the CUDA default
+    plain = simulate_garment(*args, device="cuda:0", config=SolverConfig(margin_cells=4, pipeline_frames=False))
     assert piped.timing["frames_ahead"] >= 3
     assert piped.success.all() and plain.success.all()
     assert np.abs(plain.positions[:, -1] - plain.positions[:, 0]).max() > 0.05  # it moved

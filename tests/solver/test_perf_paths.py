@@ -482,7 +482,8 @@ def test_chained_launches_only_where_the_kernels_wait():
     from solver.mpm.solver import CHAINED_KERNELS
     assert SolverConfig(chain_launches=True).resolved(cuda=False).chain_launches is False
     assert SolverConfig(chain_launches=True).resolved(cuda=True).chain_launches is True
-    assert SolverConfig().resolved(cuda=True).chain_launches is False  # opt-in until measured
+    assert SolverConfig().resolved(cuda=True).chain_launches is True  # the CUDA default
+    assert SolverConfig().resolved(cuda=False).chain_launches is False
     assert not launch_chain.chain_compiled("cpu")
     sv, sf = icosphere(1, 0.08)
     v, f = sheet(4, 4, 0.2, 0.2, 0.1)
@@ -495,22 +496,23 @@ def test_chained_launches_only_where_the_kernels_wait():
     assert launch_chain._warp_key("penetration_depth_86f5fe86_cuda_kernel_forward") not in keys
 
 
-def _moving_body_drop(n_frames=7, **config):
+def _moving_body_drop(n_frames=7, materials=CLOTH, **config):
     """A sheet dropped onto a sphere that rises and slides under it (0.1 m/s up, 0.25 m/s
     sideways); the grid settings of the CUDA default (no in-frame checks, a roomy first box)."""
     sv, sf = icosphere(2, 0.08)
     frames = np.stack([sv + [0.01 * n, 0.004 * n, 0.0] for n in range(n_frames)])
     v, f = sheet(9, 9, 0.2, 0.2, 0.1)
     cfg = SolverConfig(check_every=0, margin_cells=6, first_box_headroom=1.6, growth_factor=1.3, **config)
-    return simulate_garment(v, f, None, sf, frames, 25.0, CLOTH, 0.025, 10, config=cfg)
+    return simulate_garment(v, f, None, sf, frames, 25.0, materials, 0.025, 10, config=cfg)
 
 
-def test_pipelined_frames_give_the_plain_loops_results():
+@pytest.mark.parametrize("materials", [CLOTH, [CLOTH, CLOTH.replace(isotropic=True)]], ids=["one", "batch"])
+def test_pipelined_frames_give_the_plain_loops_results(materials):
     """pipeline_frames: each frame is set up from bounds on the last one's result before that
     result is read; where the bounds hold, that only selects samples that splat nothing, so the
-    motion is bitwise the plain loop's."""
-    plain = _moving_body_drop()
-    piped = _moving_body_drop(pipeline_frames=True)
+    motion is bitwise the plain loop's (one garment, and a batch of two as the fit runs)."""
+    plain = _moving_body_drop(materials=materials)  # the CPU default: no pipelining
+    piped = _moving_body_drop(materials=materials, pipeline_frames=True)
     assert plain.success.all() and piped.success.all()
     assert np.abs(plain.positions[:, -1] - plain.positions[:, 0]).max() > 0.01  # the sheet moved
     assert plain.timing["frames_ahead"] == plain.timing["ahead_misses"] == 0
