@@ -186,12 +186,43 @@ def link_kernel_chain(graph: wp.Graph, chained_keys) -> int:
     if not picked:
         return 0
     m = len(picked)
-    a, b = (ctypes.c_void_p * m)(*(src[i] for i in picked)), (ctypes.c_void_p * m)(*(dst[i] for i in picked))
+    if _relink(api, g, [src[i] for i in picked], [dst[i] for i in picked]):
+        return m
+    # The driver refused the batch (an H100 with CUDA 13 answered CUDA_ERROR_NOT_SUPPORTED for
+    # the graphs that prepare the collider samples in line): edge by edge, each refused one kept
+    # as captured, a full dependency.
+    return sum(_relink(api, g, [src[i]], [dst[i]]) for i in picked)
+
+
+def _edge_pairs(api, g) -> list:
+    """(source, target) node handles of every edge of graph g."""
+    count = ctypes.c_size_t(0)
+    _check(api["cuGraphGetEdges_v2"](g, None, None, None, ctypes.byref(count)), "cuGraphGetEdges")
+    n = count.value
+    src, dst, data = (ctypes.c_void_p * max(n, 1))(), (ctypes.c_void_p * max(n, 1))(), (_EdgeData * max(n, 1))()
+    if n:
+        _check(api["cuGraphGetEdges_v2"](g, _ptr(src), _ptr(dst), _ptr(data), ctypes.byref(count)), "cuGraphGetEdges")
+    return [(src[i], dst[i]) for i in range(count.value)]
+
+
+def _relink(api, g, sources, targets) -> bool:
+    """Replace the full edges sources[k] -> targets[k] with programmatic ones; on a refusal leave
+    (or put back) the full edges, as a graph missing one would race."""
+    m = len(sources)
+    a, b = (ctypes.c_void_p * m)(*sources), (ctypes.c_void_p * m)(*targets)
     old = (_EdgeData * m)()
-    new = (_EdgeData * m)(*(_EdgeData(_PORT_PROGRAMMATIC, 0, _DEPENDENCY_PROGRAMMATIC) for _ in picked))
-    _check(api["cuGraphRemoveDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(old), m), "cuGraphRemoveDependencies")
-    result = api["cuGraphAddDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(new), m)
-    if result != 0:  # put the full dependencies back: a graph missing an edge would race
+    new = (_EdgeData * m)(*(_EdgeData(_PORT_PROGRAMMATIC, 0, _DEPENDENCY_PROGRAMMATIC) for _ in range(m)))
+    if api["cuGraphRemoveDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(old), m) != 0:
+        # should the refusal have come after some removals, put back what is missing
+        present = set(_edge_pairs(api, g))
+        lost = [(x, y) for x, y in zip(sources, targets) if (x, y) not in present]
+        if lost:
+            k = len(lost)
+            la, lb = (ctypes.c_void_p * k)(*(x for x, _ in lost)), (ctypes.c_void_p * k)(*(y for _, y in lost))
+            _check(api["cuGraphAddDependencies_v2"](g, _ptr(la), _ptr(lb), _ptr((_EdgeData * k)()), k),
+                   "cuGraphAddDependencies (restoring)")
+        return False
+    if api["cuGraphAddDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(new), m) != 0:
         _check(api["cuGraphAddDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(old), m), "cuGraphAddDependencies (restoring)")
-        return 0
-    return m
+        return False
+    return True
