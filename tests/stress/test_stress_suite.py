@@ -235,3 +235,34 @@ def test_attachment_gap_is_measured_and_warned():
     assert vertex == ids[0] and gap > 0.09
     (warning,) = stress.attachment_warnings(far, CI, {})
     assert f"attached vertex {ids[0]}" in warning
+
+
+@pytest.mark.slow
+def test_ci_suite_succeeds_through_the_pipelined_frame_loop(monkeypatch):
+    """Every hard case with the CUDA frame loop (no in-frame checks, a roomy first box, each
+    frame set up from bounds before the last one's result is taken): the bounds fail where the
+    motion jumps (the teleport, the jump's landing) and those frames run again, and every case
+    still succeeds."""
+    import solver.mpm
+    from solver.mpm import SolverConfig
+
+    config = SolverConfig(check_every=0, first_box_headroom=1.6, growth_factor=1.3, pipeline_frames=True)
+    real, kept, missed = solver.mpm.simulate_garment, [], []
+
+    def counted(*args, **kwargs):
+        result = real(*args, **kwargs)
+        kept.append(result.timing["frames_ahead"])
+        missed.append(result.timing["ahead_misses"])
+        return result
+
+    def piped(case):
+        def build(settings, n):
+            scene = case.build(settings, n)
+            assert scene.config is None  # the suite's own cases use the default config
+            return dataclasses.replace(scene, config=config)
+        return dataclasses.replace(case, build=build)
+
+    monkeypatch.setattr(solver.mpm, "simulate_garment", counted)
+    report = run_stress_suite([piped(case) for case in CASES.values()])
+    assert report["success_rate"] == 1.0, "failed cases:\n" + _table(report)
+    assert len(kept) == len(CASES) and sum(kept) > 100 and sum(missed) >= 1
