@@ -123,8 +123,8 @@ def test_exr_matches_png(project):
 
 
 def test_exr_reads_in_openexr(tmp_path):
-    """The EXR writer against the reference library, where it is installed (not in the venv)."""
-    OpenEXR = pytest.importorskip("OpenEXR")
+    """The EXR writer against the reference library (OpenEXR, in the [test] extra)."""
+    import OpenEXR
     from stages.render import write_exr
 
     rgba = np.random.default_rng(0).random((5, 7, 4)).astype(np.float32)
