@@ -162,13 +162,7 @@ def link_kernel_chain(graph: wp.Graph, chained_keys) -> int:
     if api is None or not getattr(graph, "graph", None) or getattr(graph, "graph_exec", None) is not None:
         return 0
     g = graph.graph
-    count = ctypes.c_size_t(0)
-    _check(api["cuGraphGetEdges_v2"](g, None, None, None, ctypes.byref(count)), "cuGraphGetEdges")
-    n = count.value
-    if n == 0:
-        return 0
-    src, dst, data = (ctypes.c_void_p * n)(), (ctypes.c_void_p * n)(), (_EdgeData * n)()
-    _check(api["cuGraphGetEdges_v2"](g, _ptr(src), _ptr(dst), _ptr(data), ctypes.byref(count)), "cuGraphGetEdges")
+    edges = _graph_edges(api, g)
     keys = set(chained_keys)
     chained = {}
 
@@ -179,30 +173,30 @@ def link_kernel_chain(graph: wp.Graph, chained_keys) -> int:
         return chained[node]
 
     try:
-        picked = [i for i in range(count.value)
-                  if data[i].type == 0 and data[i].from_port == 0 and is_chained(src[i]) and is_chained(dst[i])]
+        picked = [(x, y) for x, y, d in edges
+                  if d.type == 0 and d.from_port == 0 and is_chained(x) and is_chained(y)]
     except RuntimeError:  # a node the driver would not describe: leave the graph as captured
         return 0
     if not picked:
         return 0
-    m = len(picked)
-    if _relink(api, g, [src[i] for i in picked], [dst[i] for i in picked]):
-        return m
+    if _relink(api, g, [x for x, _ in picked], [y for _, y in picked]):
+        return len(picked)
     # The driver refused the batch (an H100 with CUDA 13 answered CUDA_ERROR_NOT_SUPPORTED for
     # the graphs that prepare the collider samples in line): edge by edge, each refused one kept
     # as captured, a full dependency.
-    return sum(_relink(api, g, [src[i]], [dst[i]]) for i in picked)
+    return sum(_relink(api, g, [x], [y]) for x, y in picked)
 
 
-def _edge_pairs(api, g) -> list:
-    """(source, target) node handles of every edge of graph g."""
+def _graph_edges(api, g) -> list:
+    """(source, target, edge data) of every edge of graph g, the nodes as driver handles."""
     count = ctypes.c_size_t(0)
     _check(api["cuGraphGetEdges_v2"](g, None, None, None, ctypes.byref(count)), "cuGraphGetEdges")
     n = count.value
-    src, dst, data = (ctypes.c_void_p * max(n, 1))(), (ctypes.c_void_p * max(n, 1))(), (_EdgeData * max(n, 1))()
-    if n:
-        _check(api["cuGraphGetEdges_v2"](g, _ptr(src), _ptr(dst), _ptr(data), ctypes.byref(count)), "cuGraphGetEdges")
-    return [(src[i], dst[i]) for i in range(count.value)]
+    if n == 0:
+        return []
+    src, dst, data = (ctypes.c_void_p * n)(), (ctypes.c_void_p * n)(), (_EdgeData * n)()
+    _check(api["cuGraphGetEdges_v2"](g, _ptr(src), _ptr(dst), _ptr(data), ctypes.byref(count)), "cuGraphGetEdges")
+    return [(src[i], dst[i], data[i]) for i in range(count.value)]
 
 
 def _relink(api, g, sources, targets) -> bool:
@@ -214,7 +208,7 @@ def _relink(api, g, sources, targets) -> bool:
     new = (_EdgeData * m)(*(_EdgeData(_PORT_PROGRAMMATIC, 0, _DEPENDENCY_PROGRAMMATIC) for _ in range(m)))
     if api["cuGraphRemoveDependencies_v2"](g, _ptr(a), _ptr(b), _ptr(old), m) != 0:
         # should the refusal have come after some removals, put back what is missing
-        present = set(_edge_pairs(api, g))
+        present = {(x, y) for x, y, _ in _graph_edges(api, g)}
         lost = [(x, y) for x, y in zip(sources, targets) if (x, y) not in present]
         if lost:
             k = len(lost)
