@@ -119,10 +119,26 @@ def elastic_substeps(rest_vertices, faces, material, dx: float, fps: float) -> i
     return int(math.ceil((1.0 / fps) / MPMSolver(model, dx).elastic_dt() - 1e-9))
 
 
+def tracked_start_velocity(tracked, fps: float) -> np.ndarray:
+    """Velocity (V, 3) [m/s] of a tracked sequence at its first frame: the one-sided
+    second-order difference (-3 x0 + 4 x1 - x2) / (2 dt), or (x1 - x0) / dt with two frames.
+
+    A captured garment is seldom at rest when a clip starts; a simulation started at rest from a
+    moving frame spends its first frames catching up, and a fit then blames the material.
+    """
+    x = np.asarray(tracked, dtype=np.float64)
+    if x.shape[0] < 2:
+        return np.zeros(x.shape[1:])
+    if x.shape[0] == 2:
+        return (x[1] - x[0]) * fps
+    return (-3.0 * x[0] + 4.0 * x[1] - x[2]) * (0.5 * fps)
+
+
 def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frames, fps, tracked,
                         base_material, dx: float, substeps: int, device: str = "cpu",
                         iterations: int = 30, fit_alpha: bool = True, progress=None,
-                        scan_decades=(-1.5, -1.0, -0.5, 0.0, 0.5), half_width: float = 0.5) -> GarmentFit:
+                        scan_decades=(-1.5, -1.0, -0.5, 0.0, 0.5), half_width: float = 0.5,
+                        initial_velocities=None) -> GarmentFit:
     """Fit theta = (log10 E[, alpha]) so the simulated garment matches ``tracked`` (N, V, 3).
 
     Density, shear and normal stiffness stay at ``base_material``'s values: only stiffness to
@@ -135,6 +151,8 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     +-half_width decades of it. Every simulation of the refinement uses one substep count, the
     one the stiffest allowed E needs: the explicit solver's result depends on dt, and letting dt
     follow E would put steps in the loss that finite differences read as slopes.
+    initial_velocities (V, 3): the garment's velocity at frame 0 (tracked_start_velocity);
+    None starts it at rest.
     """
     import math
 
@@ -154,7 +172,8 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     def residuals(thetas, steps):
         result = simulate_garment(rest_vertices, faces, attachment, body_faces, body_frames, fps,
                                   materials(thetas), dx=dx, substeps=steps, device=device,
-                                  initial_vertices=rest_vertices, resolve_initial_penetration=True)
+                                  initial_vertices=rest_vertices, initial_velocities=initial_velocities,
+                                  resolve_initial_penetration=True)
         rows = (result.positions[:, 1:].astype(np.float64) - tracked[None, 1:]).reshape(len(thetas), -1)
         rows[~result.ok.all(axis=1)] = np.nan
         return rows
