@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.benchmeta import git_rev, machine  # noqa: E402
+from solver.metrics import edge_strain, free_edges  # noqa: E402
 
 DEMO_CAPTURE = ROOT / "examples" / "demo" / "capture"
 PENETRATION_OFFSET_M = 0.01   # as stages/motion.py
@@ -100,22 +101,6 @@ def generate_truth(params: dict, motions: tuple, stiffness_factor: float, subste
             "settle_frames": params["settle_frames"], "motions": list(motions),
             "wall_s": time.perf_counter() - started}
     return scene, frames, clips, info
-
-
-def free_edges(faces: np.ndarray, attached_ids) -> np.ndarray:
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    att = np.zeros(int(faces.max()) + 1, bool)
-    att[np.asarray(attached_ids, int)] = True
-    return e[~(att[e[:, 0]] & att[e[:, 1]])]
-
-
-def edge_strain(frames: np.ndarray, rest: np.ndarray, edges: np.ndarray) -> dict:
-    """Per frame p99 and max of |e| / |e_rest| - 1 over the free edges."""
-    r = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    cur = np.linalg.norm(frames[:, edges[:, 0]] - frames[:, edges[:, 1]], axis=2)
-    s = cur / np.maximum(r, 1e-12) - 1.0
-    return {"p99": np.percentile(s, 99, axis=1).tolist(), "max": s.max(axis=1).tolist()}
 
 
 def cd_sequence(a: np.ndarray, b: np.ndarray, faces, samples: int) -> dict:
@@ -219,7 +204,7 @@ def simulate(case: Case, rest, clip, materials, dx, substeps, device, start_velo
 
 
 def run_fit(args):
-    from solver.fit import fit_garment_physics, tracked_start_velocity
+    from solver.fit import choose_window, fit_garment_physics, tracked_start_velocity
     from solver.mpm import GarmentMaterial
 
     out = {"experiment": "fit", "machine": machine(args.device), "git_rev": git_rev(), "samples": args.samples,
@@ -230,7 +215,6 @@ def run_fit(args):
     for case_path in args.case:
         case = load_case(case_path)
         train, test = case.clips["train"], case.clips["test"]
-        window = slice(train.start, train.start + args.frames)
         rest0 = resolved(case, case.tracked[train.start], case.body[train.start])
         extent = float(np.max(rest0.max(0) - rest0.min(0)))
         plan = []
@@ -243,16 +227,21 @@ def run_fit(args):
                     print("budget spent; stopping", flush=True)
                     write(args.out, args.tag, out)
                     return
-                velocity = variant == "velocity"
+                velocity = variant.startswith("velocity")
+                first = choose_window(case.body[train], args.frames, "motion" if variant.endswith("-motion") else "start")
+                window = slice(train.start + first, train.start + first + args.frames)
                 tracked = case.tracked[window]
+                start = resolved(case, tracked[0], case.body[window.start])
                 v0 = tracked_start_velocity(tracked, case.fps) if velocity else None
                 t = time.perf_counter()
                 fit = fit_garment_physics(rest0, case.faces, case.attachment, case.body_faces, case.body[window],
                                           case.fps, tracked, GarmentMaterial(), dx=dx, substeps=args.substeps,
-                                          device=args.device, iterations=args.iterations, initial_velocities=v0)
+                                          device=args.device, iterations=args.iterations, initial_vertices=start,
+                                          initial_velocities=v0)
                 fit_s = time.perf_counter() - t
                 fitted = fit.material
                 run = {"case": case.name, "dx": dx, "extent": extent, "variant": variant,
+                       "window_first_frame": window.start,
                        "fit": {"youngs_modulus": fitted.youngs_modulus, "rest_shape_alpha": fitted.rest_shape_alpha,
                                "rms_mm": math.sqrt(2 * fit.fit.cost) * 1e3,
                                "initial_rms_mm": math.sqrt(2 * fit.fit.history[0]["cost"]) * 1e3,
@@ -319,7 +308,8 @@ def main():
     f.add_argument("--frames", type=int, default=25)
     f.add_argument("--iterations", type=int, default=10)
     f.add_argument("--variants", nargs="+", default=["rest", "velocity"],
-                   help="runs in order: 'rest' or 'velocity' (the start state), optionally @DX in metres")
+                   help="runs in order: 'rest' or 'velocity' (the start state), '-motion' appended: the window where "
+                        "the body moves most, else the clip's first frames; optionally @DX in metres")
     f.add_argument("--sweep", type=float, nargs="+", default=[0.1, 0.3, 1.0, 3.0, 10.0, 30.0])
     f.add_argument("--budget-s", type=float, default=480)
     f.add_argument("--prediction", default="")

@@ -134,11 +134,42 @@ def tracked_start_velocity(tracked, fps: float) -> np.ndarray:
     return (-3.0 * x[0] + 4.0 * x[1] - x[2]) * (0.5 * fps)
 
 
+def window_motion(body_frames) -> dict:
+    """How much a window of body frames (N, Vb, 3) moves: the largest displacement of any body
+    vertex from the first frame [m] and the mean kinetic energy per unit mass [m^2/s^2 per frame
+    step, i.e. the mean squared frame-to-frame displacement]."""
+    b = np.asarray(body_frames, dtype=np.float64)
+    if b.shape[0] < 2:
+        return {"max_displacement_m": 0.0, "mean_step_sq_m2": 0.0}
+    disp = float(np.linalg.norm(b - b[:1], axis=2).max())
+    steps = float(np.mean(np.sum((b[1:] - b[:-1]) ** 2, axis=2)))
+    return {"max_displacement_m": disp, "mean_step_sq_m2": steps}
+
+
+def choose_window(body_frames, frames: int, how: str = "motion") -> int:
+    """First frame (index into body_frames) of a `frames`-long training window.
+
+    'start': 0. 'motion': the window whose body moves most (the largest sum of squared
+    frame-to-frame vertex displacements, i.e. kinetic energy), so a clip that begins standing
+    still does not train on the garment settling alone.
+    """
+    b = np.asarray(body_frames, dtype=np.float64)
+    n = b.shape[0]
+    frames = min(int(frames), n)
+    if how == "start" or frames >= n:
+        return 0
+    if how != "motion":
+        raise ValueError(f"window choice must be 'motion' or 'start', got {how!r}")
+    step_energy = np.mean(np.sum((b[1:] - b[:-1]) ** 2, axis=2), axis=1)   # (n - 1,)
+    sums = np.convolve(step_energy, np.ones(frames - 1), mode="valid")      # window k: steps k..k+frames-2
+    return int(np.argmax(sums))
+
+
 def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frames, fps, tracked,
                         base_material, dx: float, substeps: int, device: str = "cpu",
                         iterations: int = 30, fit_alpha: bool = True, progress=None,
                         scan_decades=(-1.5, -1.0, -0.5, 0.0, 0.5), half_width: float = 0.5,
-                        initial_velocities=None) -> GarmentFit:
+                        initial_vertices=None, initial_velocities=None) -> GarmentFit:
     """Fit theta = (log10 E[, alpha]) so the simulated garment matches ``tracked`` (N, V, 3).
 
     Density, shear and normal stiffness stay at ``base_material``'s values: only stiffness to
@@ -151,14 +182,17 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     +-half_width decades of it. Every simulation of the refinement uses one substep count, the
     one the stiffest allowed E needs: the explicit solver's result depends on dt, and letting dt
     follow E would put steps in the loss that finite differences read as slopes.
-    initial_velocities (V, 3): the garment's velocity at frame 0 (tracked_start_velocity);
-    None starts it at rest.
+    initial_vertices (V, 3): the start state where it is not the rest shape (a window that
+    starts later in the clip than the frame the rest shape was taken from); default
+    ``rest_vertices``. initial_velocities (V, 3): the garment's velocity at frame 0
+    (tracked_start_velocity); None starts it at rest.
     """
     import math
 
     from solver.mpm import simulate_garment
 
     tracked = np.asarray(tracked, dtype=np.float64)
+    start_vertices = rest_vertices if initial_vertices is None else initial_vertices
 
     def materials(thetas):
         mats = []
@@ -172,7 +206,7 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     def residuals(thetas, steps):
         result = simulate_garment(rest_vertices, faces, attachment, body_faces, body_frames, fps,
                                   materials(thetas), dx=dx, substeps=steps, device=device,
-                                  initial_vertices=rest_vertices, initial_velocities=initial_velocities,
+                                  initial_vertices=start_vertices, initial_velocities=initial_velocities,
                                   resolve_initial_penetration=True)
         rows = (result.positions[:, 1:].astype(np.float64) - tracked[None, 1:]).reshape(len(thetas), -1)
         rows[~result.ok.all(axis=1)] = np.nan

@@ -70,6 +70,34 @@ def sequence_metrics(pred_frames, gt_frames, faces, gt_faces=None, n_samples: in
     return {"cd_x1e3": float(np.mean(cd)), "fscore": float(np.mean(fs)), "per_frame_cd_x1e3": cd, "per_frame_fscore": fs}
 
 
+# --------------------------------------------------------------------------- edge strain
+
+
+def free_edges(faces, attached_ids=()) -> np.ndarray:
+    """(E, 2) unique edges of a triangle mesh, less those with both ends attached (the body
+    stretches those, not the cloth)."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    attached = np.zeros(int(f.max()) + 1 if f.size else 0, dtype=bool)
+    attached[np.asarray(attached_ids, dtype=np.int64)] = True
+    return e[~(attached[e[:, 0]] & attached[e[:, 1]])] if e.size else e
+
+
+def edge_strain(frames, rest_vertices, edges) -> dict:
+    """Per frame p99 and max of |e| / |e_rest| - 1 over ``edges`` (rest edges under 1e-9 m
+    ignored); 'p99' and 'max' are lists, one value a frame."""
+    x = np.asarray(frames, dtype=np.float64)
+    r = np.asarray(rest_vertices, dtype=np.float64)
+    rest = np.linalg.norm(r[edges[:, 0]] - r[edges[:, 1]], axis=1)
+    keep = rest > 1e-9
+    if not keep.any():
+        return {"p99": [0.0] * len(x), "max": [0.0] * len(x)}
+    e = edges[keep]
+    cur = np.linalg.norm(x[:, e[:, 0]] - x[:, e[:, 1]], axis=2)
+    s = cur / rest[keep] - 1.0
+    return {"p99": np.percentile(s, 99, axis=1).tolist(), "max": s.max(axis=1).tolist()}
+
+
 # --------------------------------------------------------------------------- success helpers
 
 

@@ -42,6 +42,7 @@ class EvalAppearance(Stage):
         from stages.render import read_rgba_premultiplied
 
         cap = load_ingested(ctx.input("ingest"))
+        cap.require_cameras("eval_appearance")
         renders = {k[len("render["):-1]: v for k, v in ctx.inputs.items() if k.startswith("render[")}
         motion = ctx.params.motion
         if not motion:

@@ -114,6 +114,7 @@ class FitAppearance(Stage):
         wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
         p = ctx.params
         cap = load_ingested(ctx.input("ingest"))
+        cap.require_cameras("fit_appearance")
         window = cap.clip_slice(p.train_clip)
         clip_len = window.stop - window.start
         rel = list(p.frames) if p.frames else list(range(0, clip_len, p.frame_step))

@@ -32,12 +32,18 @@ class FitPhysicsParams:
     device: str = "cpu"
     fit_alpha: bool = field(default=True, metadata={"help": "also fit the rest-shape scale alpha"})
     sensitivity: bool = field(default=True, metadata={"help": "report the Jacobian in (log E, log rho, log gamma=kappa)"})
+    window: str = field(default="motion", metadata={
+        "choices": ("motion", "start"),
+        "help": "where the training window sits in the clip: 'motion', where the body moves most (the most "
+                "kinetic energy); 'start', the clip's first frames"})
+    start_velocity: bool = field(default=True, metadata={"help": "start each fitting simulation with the velocity of the "
+                                                                 "window's first tracked frames; off: at rest"})
 
 
 @register
 class FitPhysics(Stage):
     name = "fit_physics"
-    version = 5
+    version = 6
     Params = FitPhysicsParams
     outputs = ("physics.usda", PHYSICS_JSON, "fit.json")
     description = "fit E (E/rho) and the rest-shape scale alpha to the tracked garment (LM, batched)"
@@ -58,19 +64,32 @@ class FitPhysics(Stage):
         p = ctx.params
         cap = load_ingested(ctx.input("ingest"))
         clip = cap.clip_slice(p.train_clip)
-        window = slice(clip.start, min(clip.stop, clip.start + p.frames))
-        if window.stop - window.start < 3:
+        if clip.stop - clip.start < 3:
             raise StageError(f"training clip {p.train_clip!r} has fewer than 3 frames")
-        tracked = cap["garment_frames"][window]
         local = cap.get("rig_local_transforms")
         if local is not None:
             from stages.motion import pose_body
-            body = pose_body(cap, local[window])
+            clip_body = pose_body(cap, local[clip])
         else:
-            body = cap["body_frames"][window]
-        from stages.motion import resolved
+            clip_body = cap["body_frames"][clip]
+        from solver.fit import choose_window, tracked_start_velocity, window_motion
+        from stages.motion import garment_rest, resolved
 
-        rest = resolved(cap, tracked[0], body[0])    # rest shape and start state
+        first = choose_window(clip_body, p.frames, p.window)
+        window = slice(clip.start + first, clip.start + first + min(p.frames, clip.stop - clip.start))
+        body = clip_body[first:first + (window.stop - window.start)]
+        tracked = cap["garment_frames"][window]
+        motion = window_motion(body)
+        if motion["max_displacement_m"] < 0.01:
+            print(f"warning: [fit_physics] the training window (frames {window.start}..{window.stop - 1} of clip "
+                  f"{p.train_clip!r}) carries almost no motion: no body vertex moves more than "
+                  f"{motion['max_displacement_m'] * 100:.2f} cm, so the fit sees only the garment settling. "
+                  f"Use a longer window ([fit_physics] frames) or a clip that moves", file=sys.stderr)
+        # the rest shape is the garment's (the clip's first frame, as the simulate stage uses it);
+        # the start state is the window's first frame, moving as the tracked frames show
+        rest = garment_rest(cap, p.train_clip)
+        start = resolved(cap, tracked[0], body[0])
+        start_velocity = tracked_start_velocity(tracked, cap.fps) if p.start_velocity else None
         from solver.mpm.resolution import resolution_warning
 
         coarse = resolution_warning(rest, cap["garment_faces"], p.dx)
@@ -81,12 +100,14 @@ class FitPhysics(Stage):
 
         def simulate(materials):
             return simulate_garment(*args, materials, dx=p.dx, substeps=p.substeps, device=p.device,
-                                    initial_vertices=rest, resolve_initial_penetration=True)
+                                    initial_vertices=start, initial_velocities=start_velocity,
+                                    resolve_initial_penetration=True)
 
         try:
             result = fit_garment_physics(
                 *args, tracked, base, dx=p.dx, substeps=p.substeps, device=p.device,
-                iterations=p.iterations, fit_alpha=p.fit_alpha,
+                iterations=p.iterations, fit_alpha=p.fit_alpha, initial_vertices=start,
+                initial_velocities=start_velocity,
                 progress=lambda i, n, c: ctx.progress(i, n, f"rms {math.sqrt(2 * c) * 1000:.2f} mm"))
         except FloatingPointError as exc:
             raise StageError(f"physics fit: {exc}") from None
@@ -105,7 +126,9 @@ class FitPhysics(Stage):
             "iterations": fit.iterations, "simulations": fit.evaluations, "batches": fit.batches,
             "converged": fit.converged, "wall_s": fit.wall_s, "device": p.device,
             "jacobian_singular_values": fit.jacobian_singular_values.tolist(),
-            "window": {"clip": p.train_clip, "frames": int(window.stop - window.start)},
+            "window": {"clip": p.train_clip, "frames": int(window.stop - window.start), "choice": p.window,
+                       "first_frame": int(cap["frame_range"][0]) + window.start, **motion},
+            "start": "tracked velocity" if start_velocity is not None else "rest",
             "dx": p.dx, "substeps_requested": p.substeps, "substeps_used": result.substeps,
             "scan": [{"log10_youngs_modulus": e, "cost": c} for e, c in result.scan],
             "history": fit.history,

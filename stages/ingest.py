@@ -54,10 +54,10 @@ class Ingest(Stage):
             "fps": np.float64(capture.fps),
             "frame_range": np.array([capture.frame_start, capture.frame_end], np.int64),
             "camera_names": np.array([c.name for c in cams], dtype="U64"),
-            "camera_K": np.stack([c.K for c in cams]),
-            "camera_R": np.stack([c.R for c in cams]),
-            "camera_t": np.stack([c.t for c in cams]),
-            "camera_size": np.array([[c.width, c.height] for c in cams], np.int64),
+            "camera_K": np.array([c.K for c in cams], np.float64).reshape(-1, 3, 3),
+            "camera_R": np.array([c.R for c in cams], np.float64).reshape(-1, 3, 3),
+            "camera_t": np.array([c.t for c in cams], np.float64).reshape(-1, 3),
+            "camera_size": np.array([[c.width, c.height] for c in cams], np.int64).reshape(-1, 2),
             "garment_frames": capture.garment_frames.astype(np.float64),
             "garment_faces": capture.garment_faces.astype(np.int64),
             "attach_vertex_ids": capture.attachment.vertex_ids.astype(np.int64),
@@ -86,7 +86,9 @@ class Ingest(Stage):
             if capture.mask_paths is not None:
                 masks.append(np.stack([capture.read_mask(cam.name, f) for f in frames]))
             ctx.progress(ci + 1, len(cams), f"images of {cam.name}")
-        image_arrays = {"images": np.stack(images)}
+        # a physics-only capture (no cameras) has no images: an empty array, refused by the
+        # appearance stages with a message (Ingested.require_cameras)
+        image_arrays = {"images": np.stack(images) if images else np.zeros((0, len(frames), 0, 0, 3), np.uint8)}
         if masks:
             image_arrays["masks"] = np.stack(masks)
         _save_npz(ctx.out / IMAGES, image_arrays, compressed=True)
@@ -143,6 +145,17 @@ class Ingested:
         clip = self.clip(name)
         first = int(self.arrays["frame_range"][0])
         return slice(clip["start"] - first, clip["end"] - first + 1)
+
+    @property
+    def has_cameras(self) -> bool:
+        return len(self.arrays["camera_names"]) > 0
+
+    def require_cameras(self, stage: str) -> None:
+        """Appearance stages need images: a physics-only capture stops them with a clear message."""
+        if not self.has_cameras:
+            raise StageError(f"[{stage}] the capture is physics-only (capture.json lists no cameras): it has no "
+                             f"images to fit or judge appearance with. Build the physics targets only, e.g. "
+                             f"`avatarbake build eval_physics` or `avatarbake build simulate`")
 
     def images(self):
         import numpy as np

@@ -3,7 +3,7 @@
 A `[[motion]]` entry's `source` says where the body motion comes from:
 
 * ``capture:<clip>``: a clip of the capture (its body frames, and its first tracked garment
-  frame as the start state);
+  frame as the start state, moving with the velocity its first tracked frames show);
 * ``file:<path.npz>``: per-frame local joint transforms ``local_transforms (N, J, 4, 4)`` for
   the capture's rig (column-vector matrices, like body/rig.npz). The motion must start in the
   pose of the training clip's first frame, where the garment's rest shape was captured.
@@ -26,6 +26,11 @@ class BodyMotion:
     local_transforms: np.ndarray | None     # (N, J, 4, 4) for rig bodies
     garment_start: np.ndarray               # (V, 3) garment at the first frame
     tracked: np.ndarray | None              # (N, V, 3) tracked garment, if the capture has it
+    garment_start_velocity: np.ndarray | None = None  # (V, 3) [m/s] from the tracked frames, if any
+
+    def start_velocity(self, use: bool) -> np.ndarray | None:
+        """The garment's velocity at the first frame where `use` and the motion has one, else None (rest)."""
+        return self.garment_start_velocity if use else None
 
 
 def source_kind(source: str) -> tuple[str, str]:
@@ -59,7 +64,10 @@ def load_motion(cap, motion: dict, inputs: dict, train_clip: str = "train", max_
         local = cap["rig_local_transforms"][window] if "rig_local_transforms" in cap.arrays else None
         body = pose_body(cap, local) if local is not None else cap["body_frames"][window]
         tracked = cap["garment_frames"][window]
-        return BodyMotion(motion["name"], frame_start, fps, body, local, resolved(cap, tracked[0], body[0]), tracked)
+        from solver.fit import tracked_start_velocity
+
+        return BodyMotion(motion["name"], frame_start, fps, body, local, resolved(cap, tracked[0], body[0]), tracked,
+                          tracked_start_velocity(tracked, fps))
     if "rig_local_transforms" not in cap.arrays:
         raise StageError(f"motion {motion['name']!r}: a motion file needs a capture with a body rig")
     with np.load(inputs["motion_file"], allow_pickle=False) as data:

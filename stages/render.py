@@ -197,6 +197,7 @@ class Render(Stage):
         wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
         p = ctx.params
         cap = load_ingested(ctx.input("ingest"))
+        cap.require_cameras("render")
         model, ablation, arrays = load_appearance(ctx.input("fit"))
         with np.load(ctx.input("simulate") / "garment.npz", allow_pickle=False) as data:
             garment = data["positions"].astype(np.float64)

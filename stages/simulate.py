@@ -19,6 +19,8 @@ class SimulateParams:
     device: str = field(default="cpu", metadata={"help": "'cpu' or 'cuda[:N]'"})
     max_frames: int = field(default=0, metadata={"help": "simulate only the first N frames of each motion (0 = all)"})
     train_clip: str = "train"
+    start_velocity: bool = field(default=True, metadata={"help": "start a capture motion's garment with the velocity of its first "
+                                                                 "tracked frames (a clip seldom starts at rest); off: at rest"})
     allow_failed_frames: bool = field(default=False, metadata={"help": "publish even if a frame fails the success checks (the failures are recorded)"})
     scene: str = field(default="", metadata={"help": "USD file (relative to the project) whose meshes collide with the garment "
                                                      "besides the body: a chair, a floor (static or animated); empty = none"})
@@ -80,14 +82,15 @@ class Simulate(Stage):
         result = simulate_garment(
             rest, cap["garment_faces"], attachment_of(cap), collider_faces,
             collider_frames, motion.fps, [material], dx=p.dx, substeps=p.substeps, device=p.device,
-            initial_vertices=motion.garment_start, resolve_initial_penetration=True,
-            progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"), closed_body_faces=closed)
+            initial_vertices=motion.garment_start, initial_velocities=motion.start_velocity(p.start_velocity),
+            resolve_initial_penetration=True, progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"), closed_body_faces=closed)
         ok = result.ok[0]
         failures = [{"frame": motion.frame_start + i, "reason": result.reasons[0][i]}
                     for i in range(n) if not ok[i]]
         report = {
             "motion": ctx.motion["name"], "frames": n, "frame_start": motion.frame_start,
             "fps": motion.fps, "dx": p.dx, "substeps_requested": p.substeps,
+            "start": "tracked velocity" if motion.start_velocity(p.start_velocity) is not None else "rest",
             "substeps_taken": result.substeps.tolist(), "success": bool(ok.all()),
             "failures": failures, "max_edge_stretch": float(result.max_edge_stretch[0].max()),
             "max_depth_m": float(result.max_depth[0].max()), "timing": result.timing,

@@ -666,12 +666,24 @@ class _CaptureReader:
         self.frames = list(range(self.start, self.end + 1))
         clips = self.read_clips(manifest)
         parts: dict[str, Any] = {}
+        listed = manifest["cameras"]
+        if listed:
+            for key in ("cameras", "images"):
+                if key not in paths:
+                    self.problem(self.root / MANIFEST_NAME, f"paths.{key} is required when 'cameras' lists cameras "
+                                                            f"(an empty 'cameras' list makes a physics-only capture)")
+            if self.problems:
+                return None
+        elif "masks" in paths:
+            self.problem(self.root / MANIFEST_NAME, "paths.masks is given but 'cameras' is empty (no images to mask)")
+            return None
         for name, step in [
-            ("cameras", lambda: self.read_cameras(paths["cameras"], manifest["cameras"])),
+            ("cameras", lambda: self.read_cameras(paths["cameras"], listed) if listed else {}),
             ("garment", lambda: self.read_garment(paths["garment"], paths.get("garment_uv"))),
             ("rig", lambda: self.read_rig(paths["body_rig"]) if "body_rig" in paths else None),
             ("body_meshes", lambda: self.read_body_meshes(paths["body_meshes"]) if "body_meshes" in paths else None),
-            ("images", lambda: self.read_images(paths["images"], manifest["cameras"], parts.get("cameras"), "image")),
+            ("images", lambda: self.read_images(paths["images"], listed, parts.get("cameras"), "image")
+                if listed else {}),
             ("masks", lambda: self.read_images(paths["masks"], manifest["cameras"], parts.get("cameras"), "mask")
                 if "masks" in paths else None),
         ]:
