@@ -14,7 +14,7 @@ from typing import Any
 from pipeline.stage import Stage, make_params, registry
 
 MOTION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
-PROJECT_KEYS = {"name", "out", "description"}
+PROJECT_KEYS = {"name", "out", "description", "inputs"}
 MOTION_KEYS = {"name", "source", "description"}
 
 
@@ -88,7 +88,7 @@ class _LineFinder:
 @dataclass
 class Project:
     file: Path
-    dir: Path
+    dir: Path                    # where input paths resolve: the project file's folder or [project] inputs
     out: Path
     name: str
     raw: dict
@@ -129,6 +129,15 @@ def load_project(file: Path | str, stages: dict[str, type[Stage]] | None = None)
             raise ConfigError(f"{where('project', key)}: unknown key {key!r} in [project] "
                               f"(known keys: {', '.join(sorted(PROJECT_KEYS))})")
     project_dir = file.resolve().parent
+    # `inputs` names the folder the project's input paths resolve in (and may not leave):
+    # another project's folder, so one capture serves several projects (demo and production
+    # settings). Default: the project file's own folder.
+    inputs_value = project_table.get("inputs", ".")
+    if not isinstance(inputs_value, str) or not inputs_value:
+        raise ConfigError(f"{where('project', 'inputs')}: 'inputs' must be a non-empty string (a folder)")
+    inputs_dir = (project_dir / inputs_value).resolve()
+    if not inputs_dir.is_dir():
+        raise ConfigError(f"{where('project', 'inputs')}: 'inputs' ({inputs_dir}) is not a folder")
     out_value = project_table.get("out", "out")
     if not isinstance(out_value, str) or not out_value:
         raise ConfigError(f"{where('project', 'out')}: 'out' must be a non-empty string")
@@ -138,6 +147,9 @@ def load_project(file: Path | str, stages: dict[str, type[Stage]] | None = None)
     if out == project_dir or out in project_dir.parents:
         raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) must not be the project "
                           f"folder or one of its parents")
+    if inputs_dir != project_dir and (out == inputs_dir or out in inputs_dir.parents or inputs_dir in out.parents):
+        raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) must not be the inputs folder "
+                          f"({inputs_dir}), one of its parents or inside it")
 
     motions = []
     motion_list = raw.get("motion", [])
@@ -166,7 +178,7 @@ def load_project(file: Path | str, stages: dict[str, type[Stage]] | None = None)
             raise ConfigError(f"{where(table)}: unknown table [{table}] (known: "
                               f"{', '.join(sorted(known_tables))})")
 
-    project = Project(file=file.resolve(), dir=project_dir, out=out,
+    project = Project(file=file.resolve(), dir=inputs_dir, out=out,
                       name=str(project_table.get("name", project_dir.name)), raw=raw,
                       motions=motions)
     for name, cls in stages.items():

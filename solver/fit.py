@@ -165,10 +165,16 @@ def choose_window(body_frames, frames: int, how: str = "motion") -> int:
     return int(np.argmax(sums))
 
 
+# The coarse scan in log10 E relative to the base material. The loss in E has a narrow basin
+# (a quarter decade wide) beside a plateau where the cloth is inextensible and E no longer
+# matters, so half-decade steps can step over the basin and settle on the plateau.
+SCAN_DECADES = tuple(float(d) for d in np.arange(-1.5, 0.76, 0.25))
+
+
 def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frames, fps, tracked,
                         base_material, dx: float, substeps: int, device: str = "cpu",
                         iterations: int = 30, fit_alpha: bool = True, progress=None,
-                        scan_decades=(-1.5, -1.0, -0.5, 0.0, 0.5), half_width: float = 0.5,
+                        scan_decades=SCAN_DECADES, half_width: float = 0.25,
                         initial_vertices=None, initial_velocities=None) -> GarmentFit:
     """Fit theta = (log10 E[, alpha]) so the simulated garment matches ``tracked`` (N, V, 3).
 

@@ -82,7 +82,7 @@ class Peer(Stage):
         from solver.mpm import SolverConfig, simulate_garment
         from stages.ingest import load_ingested
         from stages.motion import attachment_of, garment_rest, load_motion, source_kind
-        from stages.simulate import material_from_fit
+        from stages.simulate import material_from_fit, simulated_params
 
         wp.config.quiet = True
         p = ctx.params
@@ -90,7 +90,7 @@ class Peer(Stage):
         if sim_dir is None:
             raise StageError(f"[peer] motion {p.motion!r} is not one of the project's motions")
         prov = json.loads((sim_dir / "avatarbake.provenance.json").read_text())
-        entry, sim_params = prov["motion"], prov["params"]
+        entry, sim_params = prov["motion"], simulated_params(sim_dir)
         if source_kind(entry["source"])[0] != "capture":
             raise StageError(f"[peer] motion {p.motion!r} has no ground truth (source {entry['source']!r})")
         sim_report = json.loads((sim_dir / "simulate.json").read_text())

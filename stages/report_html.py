@@ -102,7 +102,44 @@ def collect_accuracy(inputs: dict) -> dict:
             {"config": "− shadow", "what": "no quasi-shadowing (images only)", **blank,
              **(img("_no_shadow") if i_ok else none_img)},
         ]
+        oracle = (ep or {}).get("oracle") if g_ok else None
+        if oracle and oracle.get("best"):
+            best = oracle["best"]
+            entry["rows"].append({"config": "oracle E", "what": f"best E of a sweep on this motion itself "
+                                  f"(E = {best['youngs_modulus']:.3g} Pa, the rest as fitted): a bound, not a method",
+                                  "cd_x1e3": _num(best["cd_x1e3"]), "fscore": _num(best["fscore"]), **none_img})
+        if g_ok:
+            entry["settings"] = ep.get("settings")
+            entry["checks"] = ep.get("checks")
+            curves = {label: ep[label].get("per_frame_cd_x1e3") for label in ("fitted", "default", "isotropic")
+                      if isinstance(ep.get(label), dict)}
+            if oracle and oracle.get("best"):
+                curves["oracle"] = oracle["best"].get("per_frame_cd_x1e3")
+            entry["curves"] = {k: v for k, v in curves.items() if v}
     return motions
+
+
+def plot_cd_curves(curves: dict, path: Path, motion: str) -> None:
+    """Per-frame CD x 1e3 of each configuration on the test motion."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    fig.subplots_adjust(left=0.09, right=0.98, bottom=0.15, top=0.88)
+    styles = {"fitted": ("#c44e52", "-"), "default": ("#4c72b0", "--"), "isotropic": ("#8172b2", ":"),
+              "oracle": ("#55a868", "-.")}
+    for label, values in curves.items():
+        color, ls = styles.get(label, ("#333", "-"))
+        ax.plot(range(len(values)), values, ls, color=color, label=label, lw=1.6)
+    ax.set_xlabel(f"frame of motion {motion}")
+    ax.set_ylabel("CD×10³ [10⁻³ m²]")
+    ax.set_title("per-frame geometry error against the tracked garment", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def collect_stress(inputs: dict) -> dict | None:
@@ -356,6 +393,11 @@ def collect(inputs: dict, out: Path) -> dict:
     (out / "img").mkdir(exist_ok=True)
     report: dict[str, Any] = {"published": PUBLISHED}
     report["accuracy"] = collect_accuracy(inputs)
+    for motion, entry in report["accuracy"].items():
+        if entry.get("curves"):
+            name = f"img/cd_curves_{_slug(motion)}.png"
+            plot_cd_curves(entry["curves"], out / name, motion)
+            entry["curves_plot"] = name
     report["stress"] = collect_stress(inputs)
     se = _read_json(inputs["speed_error"] / "speed_error.json") if "speed_error" in inputs else None
     if se is not None:
@@ -486,8 +528,14 @@ def _section_accuracy(report: dict) -> str:
                          "against the capture's tracked meshes (an independent simulator)")
         if entry.get("image_frames") is not None:
             notes.append(f"images over {entry['image_frames']} frames × {entry.get('cameras')} cameras (masked)")
+        settings = entry.get("settings")
+        if settings:
+            notes.append(f"simulated at dx {settings.get('dx')} m, {settings.get('substeps')} substeps, on "
+                         f"{settings.get('device')}, starting from {settings.get('start')}")
         if notes:
             out.append(f"<p class=\"note\">{html.escape('; '.join(notes))}. “—”: not measured for that row.</p>")
+        if entry.get("curves_plot"):
+            out.append(f"<img class=\"plot\" src=\"{entry['curves_plot']}\" alt=\"per-frame CD on {html.escape(motion)}\">")
     out.append(_published_accuracy())
     return "\n".join(out)
 

@@ -15,7 +15,9 @@ REPORT = "simulate.json"
 @dataclass(frozen=True)
 class SimulateParams:
     dx: float = field(default=0.02, metadata={"check": positive, "help": "grid spacing [m]; production: garment extent / 100"})
-    substeps: int = field(default=100, metadata={"check": positive, "help": "substeps per frame requested (raised by the CFL bound when needed)"})
+    substeps: int = field(default=0, metadata={"check": lambda v: None if v >= 0 else "must be >= 0",
+                                               "help": "substeps per frame requested (raised by the CFL bound when needed); "
+                                                       "0: the ones the material was fitted with (fit.json substeps_used)"})
     device: str = field(default="cpu", metadata={"help": "'cpu' or 'cuda[:N]'"})
     max_frames: int = field(default=0, metadata={"help": "simulate only the first N frames of each motion (0 = all)"})
     train_clip: str = "train"
@@ -33,10 +35,44 @@ def material_from_fit(fit_dir, **overrides):
     return physics_to_material(physics["physics"], body_friction=physics.get("body_friction"), **overrides)
 
 
+def simulated_params(sim_dir) -> dict:
+    """A simulate task's parameters as it ran them: substeps 0 ("the fit's") resolved to the count used."""
+    params = dict(json.loads((sim_dir / "avatarbake.provenance.json").read_text())["params"])
+    if not params.get("substeps") and (sim_dir / REPORT).exists():
+        params["substeps"] = int(json.loads((sim_dir / REPORT).read_text())["substeps_requested"])
+    return params
+
+
+def fitted_substeps(fit_dir) -> int | None:
+    path = fit_dir / "fit.json"
+    return json.loads(path.read_text()).get("substeps_used") if path.exists() else None
+
+
+def fit_settings_mismatch(fit_dir, dx: float, substeps: int) -> str | None:
+    """Why the fitted material may not hold at these settings, or None.
+
+    The MPM's own numerical damping grows with the number of grid transfers (substeps) and with
+    the grid spacing against the mesh's edge length, so a material fitted at one dx and time step
+    predicts best at that dx and time step (docs/physics-transfer.md)."""
+    path = fit_dir / "fit.json"
+    if not path.exists():
+        return None
+    fit = json.loads(path.read_text())
+    fit_dx, fit_steps = fit.get("dx"), fit.get("substeps_used")
+    if fit_dx is None or fit_steps is None:
+        return None
+    if abs(fit_dx - dx) <= 1e-9 * max(dx, 1e-12) and int(fit_steps) == int(substeps):
+        return None
+    return (f"the material was fitted at dx {fit_dx:g} m with {fit_steps} substeps a frame, and this motion is "
+            f"simulated at dx {dx:g} m with {substeps}: the solver's numerical damping depends on both, so the "
+            f"fit holds best at its own settings. Set [simulate] dx and substeps to the fit's, or refit at these "
+            f"([fit_physics] dx, substeps)")
+
+
 @register
 class Simulate(Stage):
     name = "simulate"
-    version = 6
+    version = 7
     Params = SimulateParams
     fan_out = "motion"
     outputs = (OUTPUT, REPORT)
@@ -79,9 +115,13 @@ class Simulate(Stage):
         coarse = resolution_warning(rest, cap["garment_faces"], p.dx)
         if coarse:
             print(f"warning: [simulate] {coarse}", file=sys.stderr)
+        substeps = p.substeps or fitted_substeps(ctx.input("fit")) or 100
+        mismatch = fit_settings_mismatch(ctx.input("fit"), p.dx, substeps)
+        if mismatch:
+            print(f"warning: [simulate] {mismatch}", file=sys.stderr)
         result = simulate_garment(
             rest, cap["garment_faces"], attachment_of(cap), collider_faces,
-            collider_frames, motion.fps, [material], dx=p.dx, substeps=p.substeps, device=p.device,
+            collider_frames, motion.fps, [material], dx=p.dx, substeps=substeps, device=p.device,
             initial_vertices=motion.garment_start, initial_velocities=motion.start_velocity(p.start_velocity),
             resolve_initial_penetration=True, progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"), closed_body_faces=closed)
         ok = result.ok[0]
@@ -89,13 +129,13 @@ class Simulate(Stage):
                     for i in range(n) if not ok[i]]
         report = {
             "motion": ctx.motion["name"], "frames": n, "frame_start": motion.frame_start,
-            "fps": motion.fps, "dx": p.dx, "substeps_requested": p.substeps,
+            "fps": motion.fps, "dx": p.dx, "substeps_requested": substeps,
             "start": "tracked velocity" if motion.start_velocity(p.start_velocity) is not None else "rest",
             "substeps_taken": result.substeps.tolist(), "success": bool(ok.all()),
             "failures": failures, "max_edge_stretch": float(result.max_edge_stretch[0].max()),
             "max_depth_m": float(result.max_depth[0].max()), "timing": result.timing,
             "device": p.device, "material": material.__dict__ if hasattr(material, "__dict__") else str(material),
-            "scene": scene_info, "resolution_warning": coarse,
+            "scene": scene_info, "resolution_warning": coarse, "fit_settings_warning": mismatch,
         }
         (ctx.out / REPORT).write_text(json.dumps(report, indent=2, default=float))
         if failures and not p.allow_failed_frames:

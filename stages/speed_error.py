@@ -74,14 +74,14 @@ class SpeedError(Stage):
         from solver.mpm import simulate_garment
         from stages.ingest import load_ingested
         from stages.motion import attachment_of, garment_rest, load_motion, source_kind
-        from stages.simulate import material_from_fit
+        from stages.simulate import material_from_fit, simulated_params
 
         wp.config.quiet = True
         p = ctx.params
         if not p.dxs or not p.substeps:
             raise StageError("[speed_error] dxs and substeps must not be empty")
         prov = simulate_provenance(ctx.inputs, p.motion)
-        sim_params = (prov or {}).get("params", {})
+        sim_params = simulated_params(ctx.inputs[f"simulate[{p.motion}]"]) if prov else {}
         entry = (prov or {}).get("motion") or {"name": p.motion, "source": f"capture:{p.motion}"}
         if source_kind(entry["source"])[0] != "capture":
             raise StageError(f"[speed_error] motion {p.motion!r} has no ground truth (source {entry['source']!r})")

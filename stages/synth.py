@@ -34,6 +34,8 @@ class SynthParams:
     device: str = "cpu"
     stretch_stiffness: float = field(default=2.0e3, metadata={"help": "Newton membrane stiffness [N/m] (ground truth)"})
     density: float = field(default=0.2, metadata={"help": "Newton per-area density [kg/m^2] (ground truth)"})
+    clip_workers: int = field(default=1, metadata={"check": positive, "help": "clips simulated at once, each in its own process "
+                                                                            "(Newton on the CPU runs a kernel on one core)"})
     body_meshes: bool = field(default=False, metadata={"help": "also write the posed body as body/<frame>.ply (the rig is always written; meshes ~10x the size)"})
 
 
@@ -43,7 +45,6 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
 
     from stages.capture import make_cameras, make_scene, write_capture
     from stages.capture.blender_render import render_with_blender
-    from stages.capture.groundtruth_newton import simulate_ground_truth
 
     scene = make_scene(garment=p.garment, clips=(("train", p.train_motion), ("test", p.test_motion)),
                        frames_per_clip=p.frames_per_clip, fps=p.fps, variant=p.variant,
@@ -55,17 +56,31 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
     frames = np.zeros((len(scene.body_frames), len(garment.vertices), 3), np.float32)
     records = {}
     steps = len(scene.clips) + 1
-    for i, clip in enumerate(scene.clips):
-        window = slice(clip.start, clip.end + 1)
-        report = (lambda done, total, i=i, name=clip.name:
-                  progress and progress(i, steps, f"Newton {name} frame {done}/{total}"))
-        result = simulate_ground_truth(
-            scene.body_frames[window], body.faces, garment.vertices, garment.faces, att.vertex_ids,
-            att.body_faces, att.barycentric, p.fps, material=material, substeps=p.newton_substeps,
-            device=p.device, progress=report, iterations=p.newton_iterations, max_speed=p.newton_max_speed,
-            settle_frames=p.settle_frames, seed=p.seed)
-        frames[window] = result.positions
-        records[clip.name] = result.record()
+    jobs = [(scene.body_frames[clip.start:clip.end + 1], body.faces, garment.vertices, garment.faces,
+             att.vertex_ids, att.body_faces, att.barycentric, p.fps,
+             dict(material=material, substeps=p.newton_substeps, device=p.device, iterations=p.newton_iterations,
+                  max_speed=p.newton_max_speed, settle_frames=p.settle_frames, seed=p.seed))
+            for clip in scene.clips]
+    if p.clip_workers > 1 and len(jobs) > 1:
+        import concurrent.futures
+        import multiprocessing
+
+        # spawned, not forked: a forked child would inherit this process's Warp state
+        with concurrent.futures.ProcessPoolExecutor(max_workers=min(p.clip_workers, len(jobs)),
+                                                    mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_simulate_clip, job): i for i, job in enumerate(jobs)}
+            for done, future in enumerate(concurrent.futures.as_completed(futures)):
+                clip = scene.clips[futures[future]]
+                positions, record = future.result()
+                frames[clip.start:clip.end + 1] = positions
+                records[clip.name] = record
+                if progress:
+                    progress(done + 1, steps, f"Newton clip {clip.name} done")
+    else:
+        for i, (clip, job) in enumerate(zip(scene.clips, jobs)):
+            report = (lambda done, total, i=i, name=clip.name:
+                      progress and progress(i, steps, f"Newton {name} frame {done}/{total}"))
+            frames[clip.start:clip.end + 1], records[clip.name] = _simulate_clip(job, report)
     if progress:
         progress(len(scene.clips), steps, "Blender renders")
     cameras = make_cameras(n=p.cameras, width=p.image_size, height=p.image_size)
@@ -90,6 +105,15 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
                       extra_files={"truth/groundtruth.json": json.dumps(truth, indent=2, default=str)})
         truth["render_seconds"] = render.get("total_s") if isinstance(render, dict) else None
     return truth
+
+
+def _simulate_clip(job, progress=None):
+    """One clip's ground truth (a worker process runs this for --clip-workers > 1)."""
+    from stages.capture.groundtruth_newton import simulate_ground_truth
+
+    *args, kwargs = job
+    result = simulate_ground_truth(*args, progress=progress, **kwargs)
+    return result.positions, result.record()
 
 
 @register

@@ -114,8 +114,7 @@ def write_capture(
     folder.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.writing-", dir=folder.parent))
     try:
-        paths = {"cameras": "cameras.json", "images": "images", "garment": "garment",
-                 "attachment": "garment/attachment.json"}
+        paths = {"garment": "garment", "attachment": "garment/attachment.json"}
         (staging / "garment").mkdir()
         no_faces = np.zeros((0, 3), np.int64)
         for index, (frame, vertices) in enumerate(zip(frames, garment_frames)):
@@ -135,9 +134,11 @@ def write_capture(
                 write_ply(staging / "body" / frame_file_name(frame, ".ply"), vertices,
                           faces if faces_in_every_frame or index == 0 else no_faces)
             paths["body_meshes"] = "body"
-        _write_json(staging / "cameras.json", {"cameras": [camera.to_json() for camera in cameras]})
-        _write_images(staging / "images", images, camera_names, frames, mask=False)
-        if masks is not None:
+        if camera_names:        # none: a physics-only capture (tracked meshes, no images)
+            _write_json(staging / "cameras.json", {"cameras": [camera.to_json() for camera in cameras]})
+            _write_images(staging / "images", images, camera_names, frames, mask=False)
+            paths.update(cameras="cameras.json", images="images")
+        if masks is not None and camera_names:
             _write_images(staging / "masks", masks, camera_names, frames, mask=True)
             paths["masks"] = "masks"
         manifest = {

@@ -340,3 +340,38 @@ def test_camera_ring_sees_the_subject_in_opencv_convention():
         assert pixels.min() >= 0 and pixels[:, 0].max() < camera.width and pixels[:, 1].max() < camera.height
         head, foot = camera.project(np.array([[0, 1.7, 0], [0, 0.05, 0]]))
         assert head[1] < foot[1]  # y down
+
+
+# --- physics-only captures ------------------------------------------------------------------
+
+def physics_only(capture):
+    """Drop the cameras, images and masks: tracked meshes and the body only."""
+    def edit(doc):
+        doc["cameras"] = []
+        for key in ("cameras", "images", "masks"):
+            doc["paths"].pop(key, None)
+    edit_json(capture / "capture.json", edit)
+    for folder in ("images", "masks"):
+        shutil.rmtree(capture / folder)
+    (capture / "cameras.json").unlink()
+
+
+def test_a_capture_without_cameras_is_valid_for_physics(capture_copy):
+    physics_only(capture_copy)
+    assert validate_capture(capture_copy) == []
+    cap = load_capture(capture_copy)
+    assert cap.cameras == {} and cap.image_paths == {} and cap.mask_paths is None
+    assert cap.garment_frames.shape[0] == cap.num_frames
+
+
+def test_cameras_listed_without_their_paths_is_an_error(capture_copy):
+    edit_json(capture_copy / "capture.json", lambda doc: doc["paths"].pop("images"))
+    problem = only_problem(capture_copy)
+    assert problem.file.endswith("capture.json") and "paths.images is required" in problem.problem
+
+
+def test_masks_without_cameras_is_an_error(capture_copy):
+    physics_only(capture_copy)
+    edit_json(capture_copy / "capture.json", lambda doc: doc["paths"].update(masks="masks"))
+    problem = only_problem(capture_copy)
+    assert "'cameras' is empty" in problem.problem

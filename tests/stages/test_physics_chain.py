@@ -76,3 +76,18 @@ def test_changed_simulation_parameter_rebuilds_only_downstream(built):
     plan = cli(built, "build", "--dry-run", "bake", "eval_physics").stdout
     runs = sorted(line.split()[1] for line in plan.splitlines() if line.startswith(("run", "pending")))
     assert runs == ["bake[test]", "eval_physics", "simulate[test]"]
+
+
+@pytest.mark.slow
+def test_a_physics_only_capture_builds_the_physics_and_refuses_appearance_by_name(tmp_path):
+    import subprocess
+
+    write_tiny_capture(tmp_path / "capture", cameras=0)
+    (tmp_path / "avatarbake.toml").write_text(PROJECT.format(dx=0.05))
+    cli(tmp_path, "build", "eval_physics")
+    evaluation = json.loads((tmp_path / "out/eval_physics/eval_physics.json").read_text())
+    assert evaluation["frames"] == 4 and evaluation["settings"]["start"] == "tracked velocity"
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(tmp_path), "build", "fit_appearance"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 1
+    assert "physics-only" in proc.stdout + proc.stderr and "fit_appearance" in proc.stdout + proc.stderr

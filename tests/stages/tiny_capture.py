@@ -32,17 +32,18 @@ def cli(project, *args, timeout=900):
     return proc
 
 
-def write_tiny_capture(folder: Path, frames_per_clip: int = 4, size: int = 32) -> Path:
+def write_tiny_capture(folder: Path, frames_per_clip: int = 4, size: int = 32, cameras: int = 2) -> Path:
+    """cameras=0 writes a physics-only capture (no cameras, images or masks)."""
     from stages.capture import make_cameras, make_scene, write_capture
 
     scene = make_scene(garment="skirt", frames_per_clip=frames_per_clip, garment_resolution=0.3)
     garment_frames = scene.kinematic_garment_frames()
     n = len(garment_frames)
-    cameras = make_cameras(n=2, width=size, height=size)
+    cameras = make_cameras(n=cameras, width=size, height=size) if cameras else []
     rng = np.random.default_rng(0)
     images = {c.name: [rng.integers(0, 255, (size, size, 3), dtype=np.uint8) for _ in range(n)] for c in cameras}
     masks = {c.name: [np.ones((size, size), bool) for _ in range(n)] for c in cameras}
     return write_capture(folder, fps=scene.fps, cameras=cameras, clips=scene.clips, garment_frames=garment_frames,
                          garment_faces=scene.garment.faces, garment_uv=scene.garment.uv,
-                         attachment=scene.garment.attachment, images=images, masks=masks,
+                         attachment=scene.garment.attachment, images=images, masks=masks if cameras else None,
                          body_rig=scene.rig(), faces_in_every_frame=False)
