@@ -37,7 +37,8 @@ from solver.metrics import edge_strain, free_edges  # noqa: E402
 DEMO_CAPTURE = ROOT / "examples" / "demo" / "capture"
 PENETRATION_OFFSET_M = 0.01   # as stages/motion.py
 # The two extra captures of the bar: cloth 5x stiffer and 5x softer than the demo's truth, each
-# with a train/test motion pair unlike the demo's walk/spin.
+# with a train/test motion pair unlike the demo's walk/spin. `truth` also saves the demo's own
+# scene at the generated captures' settings as case "demo4".
 GENERATED = {
     "stiff": {"stiffness_factor": 5.0, "train": "jump", "test": "fast_spin"},
     "soft": {"stiffness_factor": 0.2, "train": "arm_raise", "test": "walk"},
@@ -139,6 +140,8 @@ def run_truth(args):
             entry["strain"][k] = {"p99_worst_frame": max(st["p99"]), "max_worst_frame": max(st["max"]),
                                   "per_frame": st}
         runs[factor] = frames
+        if factor == args.generated_factor:
+            save_case(Path(args.out) / f"case-demo{factor}.npz", params["fps"], scene, frames, clips, info)
         if factor == 1:
             entry["vs_committed_capture"] = {k: cd_sequence(frames[s], demo.tracked[demo.clips[k]][:len(frames[s])],
                                                             demo.faces, args.samples) for k, s in clips.items()}
@@ -154,19 +157,23 @@ def run_truth(args):
         sub, it = base_sub * args.generated_factor, base_it * args.generated_factor
         scene, frames, cl, info = generate_truth(params, (spec["train"], spec["test"]), spec["stiffness_factor"],
                                                  sub, it, args.device)
+        save_case(Path(args.out) / f"case-{label}.npz", params["fps"], scene, frames, cl, info)
         att = scene.garment.attachment
-        np.savez_compressed(Path(args.out) / f"case-{label}.npz", fps=params["fps"], faces=scene.garment.faces,
-                            body_faces=scene.body.faces, attach_ids=att.vertex_ids, attach_faces=att.body_faces,
-                            attach_bary=att.barycentric, attach_offset=att.normal_offset,
-                            body=scene.body_frames.astype(np.float32), tracked=frames.astype(np.float32),
-                            train=np.array([cl["train"].start, cl["train"].stop]),
-                            test=np.array([cl["test"].start, cl["test"].stop]), info=json.dumps(info))
         edges = free_edges(scene.garment.faces, att.vertex_ids)
         out.setdefault("generated", {})[label] = {
             **info, "max_strain": {k: float(max(edge_strain(frames[s], scene.garment.vertices, edges)["max"]))
                                    for k, s in cl.items()}}
         print(f"generated {label}: {info['wall_s']:.1f} s", flush=True)
         write(args.out, "truth", out)
+
+
+def save_case(path: Path, fps, scene, frames, clips, info):
+    att = scene.garment.attachment
+    np.savez_compressed(path, fps=fps, faces=scene.garment.faces, body_faces=scene.body.faces,
+                        attach_ids=att.vertex_ids, attach_faces=att.body_faces, attach_bary=att.barycentric,
+                        attach_offset=att.normal_offset, body=scene.body_frames.astype(np.float32),
+                        tracked=frames.astype(np.float32), train=np.array([clips["train"].start, clips["train"].stop]),
+                        test=np.array([clips["test"].start, clips["test"].stop]), info=json.dumps(info))
 
 
 def load_case(path: str) -> Case:
@@ -263,12 +270,22 @@ def run_fit(args):
                 sim, wall = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e) for e in sweep_e], dx,
                                      args.substeps, args.device, velocity)
                 run["oracle"] = []
-                for i, e in enumerate(sweep_e):
-                    pred = sim.positions[i].astype(np.float64)
-                    st = edge_strain(pred, rest0, edges)
-                    run["oracle"].append({"youngs_modulus": e, "success": bool(sim.ok[i].all()),
-                                          "p99_strain": max(st["p99"]), "max_strain": max(st["max"]),
-                                          **cd_sequence(pred, case.tracked[test], case.faces, args.samples)})
+
+                def score_sweep(sim, values):
+                    for i, e in enumerate(values):
+                        pred = sim.positions[i].astype(np.float64)
+                        st = edge_strain(pred, rest0, edges)
+                        run["oracle"].append({"youngs_modulus": e, "success": bool(sim.ok[i].all()),
+                                              "p99_strain": max(st["p99"]), "max_strain": max(st["max"]),
+                                              **cd_sequence(pred, case.tracked[test], case.faces, args.samples)})
+
+                score_sweep(sim, sweep_e)
+                best = min(run["oracle"], key=lambda r: r["cd_x1e3"])
+                fine_e = [best["youngs_modulus"] * 10.0 ** d for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)]
+                sim, _ = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e) for e in fine_e], dx,
+                                  args.substeps, args.device, velocity)
+                score_sweep(sim, fine_e)
+                run["oracle"].sort(key=lambda r: r["youngs_modulus"])
                 best = min(run["oracle"], key=lambda r: r["cd_x1e3"])
                 run["oracle_best"] = {"youngs_modulus": best["youngs_modulus"], "cd_x1e3": best["cd_x1e3"]}
                 out["runs"].append(run)
@@ -298,7 +315,7 @@ def main():
         p.add_argument("--device", default="cuda:0")
         p.add_argument("--samples", type=int, default=20_000)
     sub.choices["truth"].add_argument("--smoke", action="store_true", help="3-frame clips at a tenth of the settings, factors 1 and 2: a check of the code path")
-    sub.choices["truth"].add_argument("--generated-factor", type=int, default=2,
+    sub.choices["truth"].add_argument("--generated-factor", type=int, default=4,
                                       help="the generated captures' truth at this multiple of the demo's settings")
     f = sub.choices["fit"]
     f.add_argument("--case", nargs="+", default=["demo"])
