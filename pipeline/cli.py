@@ -420,7 +420,9 @@ def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor,
 @main.command()
 @click.pass_context
 def status(ctx):
-    """Show every stage: up to date, or why it would run."""
+    """Show every stage: up to date, or why it would run.
+
+    Exits 0 when everything is up to date and 1 when something would run (like `make -q`)."""
     from pipeline.engine import Engine
 
     project = _load(ctx)
@@ -429,6 +431,8 @@ def status(ctx):
     for name, decision in plan.items():
         state = "up to date" if decision.action == "skip" else f"{decision.action}: {decision.reason}"
         click.echo(f"{name:{width}s}  {state}")
+    if any(decision.action != "skip" for decision in plan.values()):
+        ctx.exit(1)
 
 
 @main.command()

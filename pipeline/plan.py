@@ -61,6 +61,7 @@ def expand(project: Project) -> dict[str, Task]:
                 if isinstance(need, ProjectPath):
                     where = f"{project.file}: [{cls.table()}] input {input_name!r}"
                     path = resolve_inside(project.dir, need.path, where)
+                    _refuse_overlap(project, path, where)
                     task.files[input_name] = path
                     continue
                 if not isinstance(need, StageOutput):
@@ -121,6 +122,15 @@ def select(tasks: dict[str, Task], targets: list[str]) -> dict[str, Task]:
                 wanted.add(name)
                 stack.extend(tasks[name].upstream.values())
     return {n: t for n, t in tasks.items() if n in wanted}
+
+
+def _refuse_overlap(project: Project, path: Path, where: str) -> None:
+    """A build publishes into `out`: an input that is `out`, lies inside it or contains it would
+    be overwritten or deleted by a build (an `out` naming the capture folder, say)."""
+    out, resolved = project.out.resolve(), path.resolve()
+    if out == resolved or resolved in out.parents or out in resolved.parents:
+        raise ConfigError(f"{where}: {resolved} overlaps the output folder {out} ([project] out): builds "
+                          f"would write over it. Choose an 'out' apart from every input")
 
 
 def file_input_digest(path: Path, project: Project, stat_cache: StatCache) -> str:

@@ -257,8 +257,12 @@ def test_provenance_recorded_beside_outputs(abproject):
 
 def test_status_graph_and_clean(abproject):
     abproject.cli("build", "double")
-    status = abproject.cli("status").stdout
-    assert "double  up to date" in status.replace("   ", " ") or "up to date" in status
+    partial = abproject.cli("status", check=False)
+    assert partial.returncode == 1                    # something is out of date, like make -q
+    assert "up to date" in partial.stdout and "run" in partial.stdout
+    abproject.cli("build")
+    status = abproject.cli("status")
+    assert status.returncode == 0 and all("up to date" in line for line in status.stdout.splitlines())
     dot = abproject.cli("graph").stdout
     assert '"source" -> "double";' in dot and '"scale[walk]" -> "total";' in dot
     mermaid = abproject.cli("graph", "--format", "mermaid").stdout

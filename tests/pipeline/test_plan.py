@@ -121,3 +121,14 @@ def test_planning_imports_no_heavy_modules():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=str(HERE.parent.parent))
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("out", ["capture", "capture/sub", "."])
+def test_an_output_folder_overlapping_an_input_is_refused(tmp_path, out):
+    (tmp_path / "capture").mkdir()
+    (tmp_path / "avatarbake.toml").write_text(f'[project]\nname = "x"\nout = "{out}"\n[capture]\npath = "capture"\n')
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(tmp_path), "build", "--dry-run"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert ("overlaps the output folder" in proc.stderr) or ("must not be the project folder" in proc.stderr)
