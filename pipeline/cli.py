@@ -1,7 +1,9 @@
 """The ``avatarbake`` command line."""
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import shutil
 import sys
 import time
@@ -299,6 +301,21 @@ def sweep(ctx, params, motion, frames, dx, substeps, device, batch_size, output,
     click.echo(f"{len(variants)} variants in {record['batches']} batch(es), {record['wall_s']:.1f}s; wrote {output}")
 
 
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    """Send file descriptor 1 (and sys.stdout) to stderr until the block ends."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 @main.command()
 @verbosity_options
 @click.option("--json", "as_json", is_flag=True, help='Print {"cases": [...], "success_rate": ...} on stdout.')
@@ -312,12 +329,19 @@ def stress(ctx, as_json, cases, scale, device):
 
     Exit code 1 when any case fails; every failure names its frame and reason.
     """
-    import warp
+    # --json: stdout carries the JSON alone; whatever else prints meanwhile (Warp's start-up
+    # lines, from Python or from its C library) goes to stderr
+    quiet_stdout = _stdout_to_stderr() if as_json else contextlib.nullcontext()
+    with quiet_stdout, click.progressbar(length=1000, label="stress suite", file=sys.stderr) as bar:
+        import warp
 
-    warp.config.quiet = True
-    from stages.stress import run_stress_suite
+        warp.config.quiet = True
+        from stages.stress import CASES, run_stress_suite
 
-    with click.progressbar(length=1000, label="stress suite", file=sys.stderr) as bar:
+        unknown = [c for c in cases if c not in CASES]
+        if unknown:
+            raise click.BadParameter(f"unknown case {unknown[0]!r}; known: {', '.join(CASES)}", param_hint="--case")
+
         last = [0]
 
         def progress(done, total, label=""):

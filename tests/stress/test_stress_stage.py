@@ -24,3 +24,17 @@ def test_stage_rejects_unknown_case(stress_project):
     proc = stress_project.cli("build", check=False)
     assert proc.returncode == 2
     assert "nope" in proc.stderr + proc.stdout
+
+
+def test_stress_json_mode_prints_only_json_and_an_unknown_case_is_a_usage_error():
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "-q", "stress", "--json", "--case", "jump"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)                 # nothing but the JSON on stdout
+    assert [c["name"] for c in report["cases"]] == ["jump"]
+    bad = subprocess.run([sys.executable, "-m", "pipeline.cli", "stress", "--case", "nope"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown case 'nope'" in bad.stderr and "Traceback" not in bad.stderr
