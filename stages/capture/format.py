@@ -518,11 +518,21 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
 
 
-def png_size(path: str | Path) -> tuple[int, int]:
+# The largest image a capture may hold (16k x 16k pixels): its declared size is checked before
+# anything is inflated, and inflating stops at the size the header declares.
+MAX_IMAGE_PIXELS = 16384 * 16384
+# What each role's PNGs must be: 8 bits a channel; images RGB or RGBA (colour type 2 or 6), masks
+# any 8-bit layout (their first channel is read).
+_PNG_COLOR_NAMES = {0: "grey", 2: "RGB", 3: "palette", 4: "grey+alpha", 6: "RGBA"}
+_ROLE_COLORS = {"image": (2, 6), "mask": (0, 2, 4, 6)}
+
+
+def png_size(path: str | Path, role: str | None = None) -> tuple[int, int]:
     """(width, height) of a PNG after checking that the whole file decodes.
 
     Walking the chunks and inflating the image data catches truncated, corrupted and
     non-PNG files without decoding pixels, which keeps validating thousands of images fast.
+    role 'image' or 'mask' also checks the bit depth and channel layout the format asks for.
     """
     path = Path(path)
     try:
@@ -546,7 +556,19 @@ def png_size(path: str | Path) -> tuple[int, int]:
         if zlib.crc32(kind + chunk) != struct.unpack(">I", crc)[0]:
             raise CaptureError(path, f"unreadable image: corrupt PNG ({kind.decode('latin1')} chunk CRC mismatch)")
         if kind == b"IHDR":
+            if length != 13:
+                raise CaptureError(path, "unreadable image: PNG header (IHDR) is not 13 bytes")
             width, height, depth, color, _, _, interlace = struct.unpack(">IIBBBBB", chunk)
+            if width == 0 or height == 0 or width * height > MAX_IMAGE_PIXELS:
+                raise CaptureError(path, f"image declares {width}x{height} pixels; at most "
+                                         f"{MAX_IMAGE_PIXELS} pixels (16384 x 16384) are allowed")
+            if role is not None:
+                layout = f"{depth}-bit {_PNG_COLOR_NAMES.get(color, f'colour type {color}')}"
+                if depth != 8:
+                    raise CaptureError(path, f"{role} is {layout}; the capture format needs 8 bits a channel")
+                if color not in _ROLE_COLORS[role]:
+                    wanted = " or ".join(_PNG_COLOR_NAMES[c] for c in _ROLE_COLORS[role])
+                    raise CaptureError(path, f"{role} is {layout}; the capture format needs {wanted}")
         elif kind == b"IDAT":
             idat.append(chunk)
         elif kind == b"IEND":
@@ -555,12 +577,17 @@ def png_size(path: str | Path) -> tuple[int, int]:
         pos += 12 + length
     if width is None or not seen_end or not idat:
         raise CaptureError(path, "unreadable image: PNG lacks IHDR, IDAT or IEND (truncated?)")
+    expected = None
+    if interlace == 0 and color in _PNG_CHANNELS:
+        expected = (1 + math.ceil(width * _PNG_CHANNELS[color] * depth / 8)) * height
     try:
-        raw = zlib.decompress(b"".join(idat))
+        # inflate no further than the declared size (one byte more tells a longer stream)
+        inflater = zlib.decompressobj()
+        raw = inflater.decompress(b"".join(idat), (expected + 1) if expected else 0)
     except zlib.error as exc:
         raise CaptureError(path, f"unreadable image: PNG image data does not inflate ({exc})") from None
-    if interlace == 0 and color in _PNG_CHANNELS:
-        row_bytes = 1 + math.ceil(width * _PNG_CHANNELS[color] * depth / 8)
+    if expected is not None:
+        row_bytes = expected // height
         if len(raw) != row_bytes * height:
             raise CaptureError(path, f"unreadable image: PNG image data has {len(raw)} bytes, "
                                      f"{width}x{height} needs {row_bytes * height}")
@@ -989,7 +1016,7 @@ class _CaptureReader:
                     continue
                 try:
                     self.checked_inside(path, path, f"{what} file")
-                    width, height = png_size(path)
+                    width, height = png_size(path, what)
                 except _Stop:
                     continue
                 except CaptureError as exc:

@@ -375,3 +375,33 @@ def test_masks_without_cameras_is_an_error(capture_copy):
     edit_json(capture_copy / "capture.json", lambda doc: doc["paths"].update(masks="masks"))
     problem = only_problem(capture_copy)
     assert "'cameras' is empty" in problem.problem
+
+
+# --- image layouts ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind,array,needs", [
+    ("images", np.zeros((32, 24, 3), np.uint16), "8 bits a channel"),     # 16-bit RGB
+    ("images", np.zeros((32, 24), np.uint8), "RGB or RGBA"),              # 1-channel
+    ("masks", np.zeros((32, 24), np.uint16), "8 bits a channel"),         # 16-bit grey
+])
+def test_image_bit_depth_and_channels_are_checked(capture_copy, kind, array, needs):
+    import cv2
+
+    path = capture_copy / kind / "cam02" / "000003.png"
+    assert cv2.imwrite(str(path), array)
+    problem = only_problem(capture_copy)
+    assert problem.file.endswith(f"{kind}/cam02/000003.png") and needs in problem.problem
+
+
+def test_a_huge_declared_image_is_refused_before_inflating(capture_copy):
+    import struct
+    import zlib
+
+    path = capture_copy / "images" / "cam01" / "000002.png"
+    header = struct.pack(">IIBBBBB", 40000, 40000, 8, 2, 0, 0, 0)
+    chunk = lambda kind, data: struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    # a small file whose data would inflate to 4.8 GB
+    body = zlib.compress(b"\0" * (1 << 20))
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", body) + chunk(b"IEND", b""))
+    problem = only_problem(capture_copy)
+    assert "40000x40000" in problem.problem and "at most" in problem.problem
