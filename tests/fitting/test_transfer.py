@@ -68,3 +68,15 @@ def test_start_velocity_is_second_order():
     assert np.allclose(tracked_start_velocity(x, fps), v0, atol=1e-9)
     assert np.allclose(tracked_start_velocity(x[:2], fps), v0 + 0.5 * g / fps, atol=1e-9)
     assert not np.any(tracked_start_velocity(x[:1], fps))
+
+
+def test_the_training_window_goes_where_the_body_moves():
+    from solver.fit import choose_window, window_motion
+
+    body = np.zeros((30, 4, 3))
+    body[12:20, :, 0] = 0.02 * np.arange(8)[:, None]     # still, then 8 frames of a 2 cm/frame move
+    body[20:] = body[19]
+    assert choose_window(body, 6, "motion") in range(12, 15)    # a window inside the move
+    assert choose_window(body, 6, "start") == 0
+    assert window_motion(body[:6])["max_displacement_m"] == 0.0   # the clip's start carries no motion
+    assert window_motion(body[12:18])["max_displacement_m"] == pytest.approx(0.10)
