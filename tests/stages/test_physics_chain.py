@@ -26,6 +26,8 @@ substeps = 20
 
 [eval_physics]
 samples = 2000
+oracle_decades = [-0.5, 0.5]
+oracle_refine = false
 
 [[motion]]
 name = "test"
@@ -59,6 +61,13 @@ def test_outputs_are_valid_usd_and_reports(built):
     for label in ("fitted", "default", "isotropic"):
         assert evaluation[label]["cd_x1e3"] >= 0 and 0 <= evaluation[label]["fscore"] <= 100
     assert evaluation["frames"] == 4
+    sweep = evaluation["oracle"]["sweep"]
+    assert [round(r["youngs_modulus"] / evaluation["fitted"]["youngs_modulus"], 6) for r in sweep] == \
+        [round(10 ** -0.5, 6), round(10 ** 0.5, 6)]
+    assert evaluation["oracle"]["best"]["cd_x1e3"] == min(r["cd_x1e3"] for r in sweep)
+    for label in ("fitted", "default", "isotropic"):
+        assert 0 <= evaluation[label]["p99_edge_strain"] <= evaluation[label]["max_edge_strain"]
+    assert set(evaluation["checks"]) >= {"fitted_not_worse_than_default", "fitted_e_over_oracle_e"}
     # The bake carries the fitted physics through the asset's physics layer.
     physics = usd_io.read_garment_physics(out / "bake/test/shot.usda")
     fitted = json.loads((out / "fit_physics/physics.json").read_text())["physics"]
