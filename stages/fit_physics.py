@@ -9,6 +9,13 @@ fixed rho. The report shows this with the finite-difference Jacobian's singular 
 
 Optimiser: Levenberg–Marquardt on the per-vertex residual (solver/fit.py); each iteration is
 two batched launches (the point and its finite-difference neighbours; three damped trials).
+
+What it sees: a window of the training clip where the body moves most (`window = "motion"`;
+it warns when the window carries no motion), started from the window's first tracked frame
+moving with the velocity its first tracked frames show (`start_velocity`), against the rest shape
+of the clip's first frame. The fit holds at its own dx and time step (the solver's numerical
+damping depends on both): `simulate` takes its substeps by default and warns where it differs
+(docs/physics-transfer.md).
 """
 from __future__ import annotations
 
