@@ -24,7 +24,7 @@ class EvalPhysicsParams:
     seed: int = 0
     oracle_decades: list[float] = field(default_factory=lambda: [-1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0], metadata={
         "help": "the oracle: the test motion simulated with E = fitted E x 10^d for each d (other parameters as "
-                "fitted), in one batch; empty = no oracle"})
+                "fitted; d = 0 is the fitted run), each as the simulate stage would; empty = no oracle"})
     oracle_refine: bool = field(default=True, metadata={
         "help": "a second batch at +-0.1 decade around the sweep's best, in steps of 0.025 (so the best E is "
                 "known to 6 %)"})
@@ -33,7 +33,7 @@ class EvalPhysicsParams:
 @register
 class EvalPhysics(Stage):
     name = "eval_physics"
-    version = 5
+    version = 6
     Params = EvalPhysicsParams
     outputs = ("eval_physics.json",)
     description = "CD x 1e3 / F-score / edge strain on the test motion: fitted vs default vs isotropic vs an E sweep"
@@ -98,14 +98,18 @@ class EvalPhysics(Stage):
             results[label] = scored(sim.positions[0].astype(np.float64), sim.ok[0].all(), material)
         oracle = None
         if p.oracle_decades:
-            ctx.progress(3, steps, f"oracle: {len(p.oracle_decades)} values of E in one batch")
-            sweep = self._sweep(simulate, scored, fitted, [float(d) for d in p.oracle_decades])
+            ctx.progress(3, steps, f"oracle: {len(p.oracle_decades)} values of E")
+            decades = [float(d) for d in p.oracle_decades]
+            # the fitted E belongs to the sweep: its run from the simulate stage, unless asked for again
+            sweep = ([] if 0.0 in decades else [results["fitted"]]) + self._sweep(simulate, scored, fitted, decades)
             if p.oracle_refine:
                 ctx.progress(4, steps, "oracle: refining around the best E")
                 best = min(sweep, key=lambda r: r["cd_x1e3"])
                 centre = math.log10(best["youngs_modulus"] / fitted.youngs_modulus)
-                fine = [centre + d for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)]
+                fine = [centre + d for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)
+                        if abs(centre + d) > 1e-9]
                 sweep = sorted(sweep + self._sweep(simulate, scored, fitted, fine), key=lambda r: r["youngs_modulus"])
+            sweep = sorted(sweep, key=lambda r: r["youngs_modulus"])
             best = min(sweep, key=lambda r: r["cd_x1e3"])
             oracle = {"sweep": [{k: r[k] for k in ("youngs_modulus", "cd_x1e3", "fscore", "success",
                                                    "p99_edge_strain", "max_edge_strain")} for r in sweep],
@@ -129,11 +133,17 @@ class EvalPhysics(Stage):
 
     @staticmethod
     def _sweep(simulate, scored, fitted, decades):
+        """One simulation per E, each alone: a batch would take the substeps of its stiffest member
+        (the elastic bound), and the solver's numerical damping depends on the substeps, so its
+        members would not be simulated as the simulate stage simulates that E."""
         import numpy as np
 
-        materials = [fitted.replace(youngs_modulus=fitted.youngs_modulus * 10.0 ** d) for d in decades]
-        sim = simulate(materials)
-        return [scored(sim.positions[i].astype(np.float64), sim.ok[i].all(), m) for i, m in enumerate(materials)]
+        rows = []
+        for d in decades:
+            material = fitted.replace(youngs_modulus=fitted.youngs_modulus * 10.0 ** d)
+            sim = simulate([material])
+            rows.append(scored(sim.positions[0].astype(np.float64), sim.ok[0].all(), material))
+        return rows
 
 
 def _checks(results, oracle) -> dict:

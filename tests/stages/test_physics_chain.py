@@ -26,7 +26,7 @@ substeps = 20
 
 [eval_physics]
 samples = 2000
-oracle_decades = [-0.5, 0.5]
+oracle_decades = [-0.5, 0.0, 0.5]
 oracle_refine = false
 
 [[motion]]
@@ -63,7 +63,10 @@ def test_outputs_are_valid_usd_and_reports(built):
     assert evaluation["frames"] == 4
     sweep = evaluation["oracle"]["sweep"]
     assert [round(r["youngs_modulus"] / evaluation["fitted"]["youngs_modulus"], 6) for r in sweep] == \
-        [round(10 ** -0.5, 6), round(10 ** 0.5, 6)]
+        [round(10 ** -0.5, 6), 1.0, round(10 ** 0.5, 6)]
+    # each E is simulated as the simulate stage simulates: the sweep's run at the fitted E, made
+    # again by eval_physics, lands where the simulate stage's run did
+    assert sweep[1]["cd_x1e3"] == pytest.approx(evaluation["fitted"]["cd_x1e3"], rel=1e-4)
     assert evaluation["oracle"]["best"]["cd_x1e3"] == min(r["cd_x1e3"] for r in sweep)
     for label in ("fitted", "default", "isotropic"):
         assert 0 <= evaluation[label]["p99_edge_strain"] <= evaluation[label]["max_edge_strain"]
