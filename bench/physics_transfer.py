@@ -267,24 +267,24 @@ def run_fit(args):
                                           "max_strain": max(st["max"]),
                                           **cd_sequence(pred, case.tracked[test], case.faces, args.samples)}
                 sweep_e = [fitted.youngs_modulus * f for f in args.sweep]
-                sim, wall = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e) for e in sweep_e], dx,
-                                     args.substeps, args.device, velocity)
                 run["oracle"] = []
 
-                def score_sweep(sim, values):
-                    for i, e in enumerate(values):
-                        pred = sim.positions[i].astype(np.float64)
+                def score_sweep(values):
+                    # one simulation per E: a batch would run every member at its stiffest member's
+                    # substeps, and the solver's numerical damping depends on them
+                    for e in values:
+                        sim, _ = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e)], dx, args.substeps,
+                                          args.device, velocity)
+                        pred = sim.positions[0].astype(np.float64)
                         st = edge_strain(pred, rest0, edges)
-                        run["oracle"].append({"youngs_modulus": e, "success": bool(sim.ok[i].all()),
+                        run["oracle"].append({"youngs_modulus": e, "success": bool(sim.ok[0].all()),
                                               "p99_strain": max(st["p99"]), "max_strain": max(st["max"]),
                                               **cd_sequence(pred, case.tracked[test], case.faces, args.samples)})
 
-                score_sweep(sim, sweep_e)
+                score_sweep(sweep_e)
                 best = min(run["oracle"], key=lambda r: r["cd_x1e3"])
                 fine_e = [best["youngs_modulus"] * 10.0 ** d for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)]
-                sim, _ = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e) for e in fine_e], dx,
-                                  args.substeps, args.device, velocity)
-                score_sweep(sim, fine_e)
+                score_sweep(fine_e)
                 run["oracle"].sort(key=lambda r: r["youngs_modulus"])
                 best = min(run["oracle"], key=lambda r: r["cd_x1e3"])
                 run["oracle_best"] = {"youngs_modulus": best["youngs_modulus"], "cd_x1e3": best["cd_x1e3"]}
