@@ -75,7 +75,7 @@ def production_runs(results: Path) -> list[tuple[str, dict]]:
             continue
         for run in record.get("runs", []):
             if run.get("case", "").startswith("demo"):
-                runs.append((path.name, dict(run, card=record["machine"].get("card"),
+                runs.append((path.name, dict(run, card=record["machine"].get("card"), git_rev=record.get("git_rev"),
                                              substeps=record["settings"]["substeps"],
                                              frames=record["settings"]["frames"], samples=record["samples"])))
     return runs
@@ -100,7 +100,10 @@ def accuracy_table(out: Path, results: Path) -> str:
         f"| {best.get('cd_x1e3', float('nan')):.3f} ({best.get('youngs_modulus', float('nan')):.3g}) | `out/demo` |")
     for name, run in production_runs(results):
         t = run["test"]
-        truth = "120×40 VBD (GPU)" if run["case"] == "demo4" else "the committed capture"
+        settings = run.get("truth_settings") or ({"substeps": 120, "iterations": 40} if run["case"] == "demo4"
+                                                 else {"substeps": 30, "iterations": 10})
+        truth = (f"{settings['substeps']}×{settings['iterations']} VBD, "
+                 + ("made on the GPU" if run["case"] == "demo4" else f"the capture at `{run['git_rev']}`"))
         start = "tracked velocity" if run["variant"].startswith("velocity") else "rest"
         lines.append(
             f"| production, {run['card']} | {truth} | {run['dx'] * 1000:.1f} mm | {run['substeps']} "
