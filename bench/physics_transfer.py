@@ -33,9 +33,9 @@ sys.path.insert(0, str(ROOT))
 
 from bench.benchmeta import git_rev, machine  # noqa: E402
 from solver.metrics import edge_strain, free_edges  # noqa: E402
+from stages.motion import PENETRATION_OFFSET_M  # noqa: E402
 
 DEMO_CAPTURE = ROOT / "examples" / "demo" / "capture"
-PENETRATION_OFFSET_M = 0.01   # as stages/motion.py
 # The two extra captures of the bar: cloth 5x stiffer and 5x softer than the demo's truth, each
 # with a train/test motion pair unlike the demo's walk/spin. `truth` also saves the demo's own
 # scene at the generated captures' settings as case "demo4".
@@ -75,15 +75,22 @@ def demo_generator_params() -> dict:
     return json.loads((DEMO_CAPTURE / "truth" / "groundtruth.json").read_text())["params"]
 
 
+def generator_scene(params: dict, motions: tuple | None = None):
+    """The generator's scene (body, garment, clips) for its recorded parameters."""
+    from stages.capture import make_scene
+
+    motions = motions or (params["train_motion"], params["test_motion"])
+    return make_scene(garment=params["garment"], clips=(("train", motions[0]), ("test", motions[1])),
+                      frames_per_clip=params["frames_per_clip"], fps=params["fps"], variant=params["variant"],
+                      garment_resolution=params["garment_resolution"])
+
+
 def generate_truth(params: dict, motions: tuple, stiffness_factor: float, substeps: int, iterations: int,
                    device: str):
     """The generator's garment dynamics (stages/synth.py, without the renders) at given settings."""
-    from stages.capture import make_scene
     from stages.capture.groundtruth_newton import simulate_ground_truth
 
-    scene = make_scene(garment=params["garment"], clips=(("train", motions[0]), ("test", motions[1])),
-                       frames_per_clip=params["frames_per_clip"], fps=params["fps"], variant=params["variant"],
-                       garment_resolution=params["garment_resolution"])
+    scene = generator_scene(params, motions)
     g, att = scene.garment, scene.garment.attachment
     stretch = params["stretch_stiffness"] * stiffness_factor
     material = {"stretch_stiffness": stretch, "area_stiffness": stretch, "density": params["density"]}

@@ -15,15 +15,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.benchmeta import git_rev  # noqa: E402
-from bench.physics_transfer import cd_sequence, demo_case, demo_generator_params, load_case  # noqa: E402
+from bench.physics_transfer import cd_sequence, demo_case, demo_generator_params, generator_scene, load_case  # noqa: E402
 from solver.metrics import edge_strain, free_edges  # noqa: E402
-from stages.capture import make_scene  # noqa: E402
 
 capture = demo_case()
 p = demo_generator_params()
-scene = make_scene(garment=p["garment"], clips=(("train", p["train_motion"]), ("test", p["test_motion"])),
-                   frames_per_clip=p["frames_per_clip"], fps=p["fps"], variant=p["variant"],
-                   garment_resolution=p["garment_resolution"])
+scene = generator_scene(p)
 edges = free_edges(scene.garment.faces, scene.garment.attachment.vertex_ids)
 out = {"git_rev": git_rev(), "capture_settings": {"substeps": p["newton_substeps"], "iterations": p["newton_iterations"]}}
 for k, s in capture.clips.items():

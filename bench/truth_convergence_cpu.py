@@ -16,17 +16,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench.physics_transfer import cd_sequence, demo_case, demo_generator_params  # noqa: E402
+from bench.physics_transfer import cd_sequence, demo_case, demo_generator_params, generator_scene  # noqa: E402
 from solver.metrics import edge_strain, free_edges  # noqa: E402
-from stages.capture import make_scene  # noqa: E402
 from stages.capture.groundtruth_newton import simulate_ground_truth  # noqa: E402
 
 p = demo_generator_params()
 f = int(sys.argv[1])
 out_dir = Path(sys.argv[2]) if len(sys.argv) > 2 else Path(".")
-scene = make_scene(garment=p["garment"], clips=(("train", p["train_motion"]), ("test", p["test_motion"])),
-                   frames_per_clip=p["frames_per_clip"], fps=p["fps"], variant=p["variant"],
-                   garment_resolution=p["garment_resolution"])
+scene = generator_scene(p)
 g, att = scene.garment, scene.garment.attachment
 clip = scene.clips[1]
 w = slice(clip.start, clip.end + 1)

@@ -136,8 +136,8 @@ def tracked_start_velocity(tracked, fps: float) -> np.ndarray:
 
 def window_motion(body_frames) -> dict:
     """How much a window of body frames (N, Vb, 3) moves: the largest displacement of any body
-    vertex from the first frame [m] and the mean kinetic energy per unit mass [m^2/s^2 per frame
-    step, i.e. the mean squared frame-to-frame displacement]."""
+    vertex from the first frame [m], and the mean squared frame-to-frame vertex displacement [m^2]
+    (kinetic energy per unit mass times the frame time squared, times 2)."""
     b = np.asarray(body_frames, dtype=np.float64)
     if b.shape[0] < 2:
         return {"max_displacement_m": 0.0, "mean_step_sq_m2": 0.0}

@@ -103,8 +103,7 @@ def edge_strain(frames, rest_vertices, edges) -> dict:
 
 def max_edge_stretch(rest_vertices, vertices, faces) -> float:
     """Largest current/rest edge length ratio (rest edges shorter than 1e-9 m ignored)."""
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    e = free_edges(faces)
     r = np.asarray(rest_vertices, dtype=np.float64)
     x = np.asarray(vertices, dtype=np.float64)
     rl = np.linalg.norm(r[e[:, 0]] - r[e[:, 1]], axis=1)

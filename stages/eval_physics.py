@@ -108,7 +108,7 @@ class EvalPhysics(Stage):
                 centre = math.log10(best["youngs_modulus"] / fitted.youngs_modulus)
                 fine = [centre + d for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)
                         if abs(centre + d) > 1e-9]
-                sweep = sorted(sweep + self._sweep(simulate, scored, fitted, fine), key=lambda r: r["youngs_modulus"])
+                sweep = sweep + self._sweep(simulate, scored, fitted, fine)
             sweep = sorted(sweep, key=lambda r: r["youngs_modulus"])
             best = min(sweep, key=lambda r: r["cd_x1e3"])
             oracle = {"sweep": [{k: r[k] for k in ("youngs_modulus", "cd_x1e3", "fscore", "success",

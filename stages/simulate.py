@@ -43,9 +43,15 @@ def simulated_params(sim_dir) -> dict:
     return params
 
 
-def fitted_substeps(fit_dir) -> int | None:
+def _fit_settings(fit_dir) -> tuple[float | None, int | None]:
+    """(dx, substeps) the material was fitted at, from fit.json (None where it does not say)."""
     path = fit_dir / "fit.json"
-    return json.loads(path.read_text()).get("substeps_used") if path.exists() else None
+    fit = json.loads(path.read_text()) if path.exists() else {}
+    return fit.get("dx"), fit.get("substeps_used")
+
+
+def fitted_substeps(fit_dir) -> int | None:
+    return _fit_settings(fit_dir)[1]
 
 
 def fit_settings_mismatch(fit_dir, dx: float, substeps: int) -> str | None:
@@ -54,11 +60,7 @@ def fit_settings_mismatch(fit_dir, dx: float, substeps: int) -> str | None:
     The MPM's own numerical damping grows with the number of grid transfers (substeps) and with
     the grid spacing against the mesh's edge length, so a material fitted at one dx and time step
     predicts best at that dx and time step (docs/physics-transfer.md)."""
-    path = fit_dir / "fit.json"
-    if not path.exists():
-        return None
-    fit = json.loads(path.read_text())
-    fit_dx, fit_steps = fit.get("dx"), fit.get("substeps_used")
+    fit_dx, fit_steps = _fit_settings(fit_dir)
     if fit_dx is None or fit_steps is None:
         return None
     if abs(fit_dx - dx) <= 1e-9 * max(dx, 1e-12) and int(fit_steps) == int(substeps):
@@ -119,10 +121,11 @@ class Simulate(Stage):
         mismatch = fit_settings_mismatch(ctx.input("fit"), p.dx, substeps)
         if mismatch:
             print(f"warning: [simulate] {mismatch}", file=sys.stderr)
+        start_velocity = motion.start_velocity(p.start_velocity)
         result = simulate_garment(
             rest, cap["garment_faces"], attachment_of(cap), collider_faces,
             collider_frames, motion.fps, [material], dx=p.dx, substeps=substeps, device=p.device,
-            initial_vertices=motion.garment_start, initial_velocities=motion.start_velocity(p.start_velocity),
+            initial_vertices=motion.garment_start, initial_velocities=start_velocity,
             resolve_initial_penetration=True, progress=lambda i, total: ctx.progress(i, total, f"frame {i}/{total}"), closed_body_faces=closed)
         ok = result.ok[0]
         failures = [{"frame": motion.frame_start + i, "reason": result.reasons[0][i]}
@@ -130,7 +133,7 @@ class Simulate(Stage):
         report = {
             "motion": ctx.motion["name"], "frames": n, "frame_start": motion.frame_start,
             "fps": motion.fps, "dx": p.dx, "substeps_requested": substeps,
-            "start": "tracked velocity" if motion.start_velocity(p.start_velocity) is not None else "rest",
+            "start": "tracked velocity" if start_velocity is not None else "rest",
             "substeps_taken": result.substeps.tolist(), "success": bool(ok.all()),
             "failures": failures, "max_edge_stretch": float(result.max_edge_stretch[0].max()),
             "max_depth_m": float(result.max_depth[0].max()), "timing": result.timing,

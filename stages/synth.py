@@ -108,7 +108,7 @@ def generate_capture(p: SynthParams, folder, progress=None) -> dict:
 
 
 def _simulate_clip(job, progress=None):
-    """One clip's ground truth (a worker process runs this for --clip-workers > 1)."""
+    """One clip's ground truth (run in a worker process where clip_workers > 1)."""
     from stages.capture.groundtruth_newton import simulate_ground_truth
 
     *args, kwargs = job
