@@ -263,10 +263,14 @@ def run_fit(args):
                                "simulations": fit.fit.evaluations, "substeps": fit.substeps, "wall_s": fit_s,
                                "singular_values": fit.fit.jacobian_singular_values.tolist()},
                        "test": {}}
+                # every test run at the fit's substeps, as the pipeline's simulate and eval_physics do
+                # ([simulate] substeps = 0): the solver's numerical damping depends on them
+                steps = fit.substeps
+                run["eval_substeps"] = steps
                 edges = free_edges(case.faces, case.attachment[0])
                 configs = {"fitted": fitted, "default": GarmentMaterial(), "isotropic": fitted.replace(isotropic=True)}
                 for label, mat in configs.items():
-                    sim, wall = simulate(case, rest0, test, [mat], dx, args.substeps, args.device, velocity)
+                    sim, wall = simulate(case, rest0, test, [mat], dx, steps, args.device, velocity)
                     pred = sim.positions[0].astype(np.float64)
                     st = edge_strain(pred, rest0, edges)
                     run["test"][label] = {"youngs_modulus": mat.youngs_modulus, "wall_s": wall,
@@ -280,7 +284,7 @@ def run_fit(args):
                     # one simulation per E: a batch would run every member at its stiffest member's
                     # substeps, and the solver's numerical damping depends on them
                     for e in values:
-                        sim, _ = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e)], dx, args.substeps,
+                        sim, _ = simulate(case, rest0, test, [fitted.replace(youngs_modulus=e)], dx, steps,
                                           args.device, velocity)
                         pred = sim.positions[0].astype(np.float64)
                         st = edge_strain(pred, rest0, edges)
