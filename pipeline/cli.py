@@ -187,11 +187,19 @@ def verbosity_options(fn):
                    "every worker sees at the same path.")
 @click.option("--scheduler-file", type=click.Path(path_type=Path), default=None,
               help="Dask scheduler file, instead of --scheduler.")
+@click.option("--discard-edits", is_flag=True,
+              help="Replace published outputs that were changed by hand (they are moved to "
+                   "out/.avatarbake/discarded/ first). Without it, such a change stops the build.")
 @click.pass_context
-def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file):
-    """Build TARGETS (stage or task names; default: everything) and what they need."""
+def build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file,
+          discard_edits):
+    """Build TARGETS (stage or task names; default: everything) and what they need.
+
+    A published output changed by hand stops the build before anything runs: keep USD edits in
+    the project's overrides/asset.usda (sublayered strongest, never written by a build), or pass
+    --discard-edits."""
     _run_build(ctx, list(targets), jobs, dry_run, force, wait_s, keep_going, executor, scheduler,
-               scheduler_file)
+               scheduler_file, discard_edits=discard_edits)
 
 
 def executor_options(fn):
@@ -374,9 +382,10 @@ def report(ctx, jobs):
     click.echo(f"report: {project.out / 'report' / 'index.html'}")
 
 
-def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file):
+def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor, scheduler, scheduler_file,
+               discard_edits=False):
     from pipeline.config import ConfigError
-    from pipeline.engine import Engine
+    from pipeline.engine import EditedOutputs, Engine
     from pipeline.executors import LocalExecutor
     from pipeline.lock import LockHeld
     from pipeline.store import StoreError
@@ -388,7 +397,7 @@ def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor,
         for name in force:
             if not any(name in (t.name, t.stage) for t in engine.tasks.values()):
                 raise click.BadParameter(f"no stage or task named {name!r}", param_hint="--force")
-        plan = engine.dry_run(targets, force)
+        plan = engine.dry_run(targets, force, discard_edits=discard_edits)
     except ConfigError as exc:
         raise ProjectError(str(exc)) from None
     if dry_run:
@@ -399,6 +408,8 @@ def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor,
         click.echo(f"{todo} of {len(plan)} stages would run" if todo else
                    f"everything is up to date ({len(plan)} stages)")
         return
+    if any(d.action == "edited" for d in plan.values()):
+        raise ProjectError(str(EditedOutputs(project, engine.edited_outputs(targets))))
     if all(d.action == "skip" for d in plan.values()):
         console.say(f"everything is up to date ({len(plan)} stages); nothing to do", -1, err=False)
         return
@@ -416,7 +427,7 @@ def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor,
         engine.executor = LocalExecutor(jobs)
     engine.reporter = reporter
     try:
-        result = engine.build(targets, force, lock_wait_s=wait_s, keep_going=keep_going)
+        result = engine.build(targets, force, lock_wait_s=wait_s, keep_going=keep_going, discard_edits=discard_edits)
     except LockHeld as exc:
         reporter.close()
         console.say(f"Error: {exc}", -1)
@@ -425,7 +436,7 @@ def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor,
         reporter.close()
         console.say("interrupted: running stages stopped, their partial outputs discarded", -1)
         ctx.exit(EXIT_INTERRUPTED)
-    except (ConfigError, StoreError) as exc:
+    except (ConfigError, StoreError, EditedOutputs) as exc:
         reporter.close()
         raise ProjectError(str(exc)) from None
     finally:
@@ -457,6 +468,30 @@ def status(ctx):
         click.echo(f"{name:{width}s}  {state}")
     if any(decision.action != "skip" for decision in plan.values()):
         ctx.exit(1)
+
+
+@main.command()
+@click.pass_context
+def verify(ctx):
+    """Check every published output and cache entry by content against its recorded digest.
+
+    Reads every byte (builds trust size, mtime and inode; this does not). Exits 1 when any file
+    is missing or differs, naming each. A damaged cache entry is never restored by a build; a
+    changed published output stops the next build (see build --discard-edits)."""
+    from pipeline.engine import Engine
+
+    project = _load(ctx)
+    t0 = time.perf_counter()
+    problems, counts = Engine(project).verify()
+    wall = time.perf_counter() - t0
+    for line in problems:
+        click.echo(line)
+    summary = (f"{counts['outputs']} outputs and {counts['cache_entries']} cache entries, {counts['files']} files, "
+               f"{counts['bytes'] / 1e6:.1f} MB hashed in {wall:.1f} s")
+    if problems:
+        click.echo(f"{len(problems)} problem(s) in {summary}", err=True)
+        ctx.exit(1)
+    click.echo(f"ok: {summary}")
 
 
 @main.command()

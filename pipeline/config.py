@@ -100,6 +100,11 @@ class Project:
     def state_dir(self) -> Path:
         return self.out / ".avatarbake"
 
+    @property
+    def own_dir(self) -> Path:
+        """The project file's folder: where files that belong to this project alone live."""
+        return self.file.parent
+
     def has_table(self, table: str) -> bool:
         return table in self.raw
 

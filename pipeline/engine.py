@@ -18,7 +18,24 @@ from pipeline.config import Project
 from pipeline.digest import StatCache
 from pipeline.lock import BuildLock
 from pipeline.plan import Decision, Task, decide, expand, file_input_digest, select
-from pipeline.store import Store, make_tmp_dir, read_manifest, task_slug
+from pipeline.store import PROVENANCE, Store, changed_outputs, make_tmp_dir, read_manifest, task_slug
+
+
+class EditedOutputs(Exception):
+    """Published outputs changed after the build wrote them: a build would replace them."""
+
+    def __init__(self, project: Project, edited: dict[str, list[Path]]):
+        self.edited = edited
+        files = [f for paths in edited.values() for f in paths]
+        shown = "\n".join(f"  {f}" for f in files[:10]) + (f"\n  ... and {len(files) - 10} more" if len(files) > 10 else "")
+        overrides = project.own_dir / "overrides" / "asset.usda"
+        super().__init__(
+            f"{len(files)} published output file(s) changed since the build wrote them:\n{shown}\n"
+            f"A build replaces its outputs, so it stops here rather than drop these changes.\n"
+            f"  To keep a USD edit: author it in {overrides}, a layer that asset.usda (and so every "
+            f"shot) sublayers strongest and that builds never write; then discard the edited copies.\n"
+            f"  To discard them: avatarbake build --discard-edits (the edited files are moved to "
+            f"{project.state_dir / 'discarded'} first, nothing is deleted).")
 
 
 @dataclass
@@ -78,7 +95,7 @@ class Engine:
     def _inputs_of(self, task: Task, published: dict[str, dict]) -> dict[str, str] | None:
         digests = {}
         for name, path in task.files.items():
-            digests[name] = file_input_digest(path, self.project, self.stat_cache)
+            digests[name] = file_input_digest(path, task.file_roots.get(name, self.project.dir), self.stat_cache)
         for name, upstream in task.upstream.items():
             manifest = published.get(upstream)
             if manifest is None:
@@ -95,12 +112,50 @@ class Engine:
         return decide(task, cls.version, digests, self.store,
                       forced=task.name in forced or task.stage in forced)
 
-    def dry_run(self, targets: list[str] = (), force: list[str] = ()) -> dict[str, Decision]:
+    def edited_outputs(self, targets: list[str] = ()) -> dict[str, list[Path]]:
+        """Task -> files in its publish folder that differ from what its build recorded: changed
+        content (size, mtime or inode changed and the digest with them) or files added since."""
+        edited = {}
+        for name, task in select(self.tasks, list(targets)).items():
+            manifest = read_manifest(task.publish)
+            if manifest is None:
+                continue
+            _missing, changed = changed_outputs(task.publish, manifest, self.stat_cache)
+            recorded = set(manifest.get("outputs", {})) | {PROVENANCE}
+            added = sorted(p.relative_to(task.publish).as_posix() for p in task.publish.rglob("*")
+                           if (p.is_file() or p.is_symlink()) and p.relative_to(task.publish).as_posix() not in recorded)
+            files = [task.publish / rel for rel in changed + added]
+            if files:
+                edited[name] = files
+        return edited
+
+    def _set_edits_aside(self, edited: dict[str, list[Path]]) -> Path:
+        """Move edited published files under .avatarbake/discarded/<time>/<task>/: the build then
+        sees them missing and restores or rebuilds them."""
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        aside = self.state / "discarded" / stamp
+        for name, files in edited.items():
+            task = self.tasks[name]
+            for path in files:
+                target = aside / task_slug(name) / path.relative_to(task.publish)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(path, target)
+            self.stat_cache.forget(task.publish)
+        return aside
+
+    def dry_run(self, targets: list[str] = (), force: list[str] = (),
+                discard_edits: bool = False) -> dict[str, Decision]:
         """What a build would do, without running or writing anything but the stat cache."""
         tasks = select(self.tasks, list(targets))
+        edited = {} if discard_edits else self.edited_outputs(targets)
         published: dict[str, dict] = {}
         decisions: dict[str, Decision] = {}
         for name, task in tasks.items():
+            if name in edited:
+                decisions[name] = Decision("edited", f"{edited[name][0].relative_to(self.out)} changed since "
+                                           f"the build wrote it; a build stops here (--discard-edits replaces it)")
+                published[name] = read_manifest(task.publish)
+                continue
             decision = self._decide(task, published, set(force))
             decisions[name] = decision
             if decision.action == "skip":
@@ -110,14 +165,54 @@ class Engine:
         self.stat_cache.save()
         return decisions
 
+    def verify(self) -> tuple[list[str], dict]:
+        """Hash every published output and every cache entry by content (the stat cache is not
+        trusted: a flipped byte keeps size and mtime) against its recorded digests. Returns
+        (problems, counts); a problem names the file."""
+        problems: list[str] = []
+        counts = {"outputs": 0, "cache_entries": 0, "files": 0, "bytes": 0}
+
+        def check(folder: Path, what: str) -> None:
+            manifest = read_manifest(folder)
+            if manifest is None:
+                problems.append(f"{folder / PROVENANCE}: {what}: provenance unreadable")
+                return
+            missing, changed = changed_outputs(folder, manifest, None)
+            problems.extend(f"{folder / rel}: {what}: missing" for rel in missing)
+            problems.extend(f"{folder / rel}: {what}: content differs from its recorded digest" for rel in changed)
+            for rel in manifest.get("outputs", {}):
+                if (folder / rel).is_file():
+                    counts["files"] += 1
+                    counts["bytes"] += (folder / rel).stat().st_size
+
+        for task in self.tasks.values():
+            if task.publish.is_dir():
+                counts["outputs"] += 1
+                check(task.publish, f"published output of {task.name}")
+        if self.store.root.is_dir():
+            for task_dir in sorted(self.store.root.iterdir()):
+                for entry in sorted(task_dir.iterdir()):
+                    if entry.name.startswith("."):
+                        continue
+                    counts["cache_entries"] += 1
+                    check(entry, f"cache entry of {task_dir.name}")
+        return problems, counts
+
     # ---- building ----------------------------------------------------------------------
 
     def build(self, targets: list[str] = (), force: list[str] = (), lock_wait_s: float = 0.0,
-              keep_going: bool = False) -> BuildResult:
+              keep_going: bool = False, discard_edits: bool = False) -> BuildResult:
+        """Bring the targets up to date. Raises EditedOutputs, before running anything, when a
+        published output was changed by hand, unless ``discard_edits`` sets those files aside."""
         started = time.perf_counter()
         lock = BuildLock(self.state)
         lock.acquire(lock_wait_s, on_wait=self.reporter.waiting_for_lock)
         try:
+            edited = self.edited_outputs(targets)
+            if edited and not discard_edits:
+                raise EditedOutputs(self.project, edited)
+            if edited:
+                self._set_edits_aside(edited)
             self.store.clean_stale()
             result = self._build(select(self.tasks, list(targets)), set(force), keep_going)
         finally:

@@ -26,6 +26,7 @@ class Task:
     params: Any
     upstream: dict[str, str] = field(default_factory=dict)     # input name -> task name
     files: dict[str, Path] = field(default_factory=dict)       # input name -> project path
+    file_roots: dict[str, Path] = field(default_factory=dict)  # input name -> folder it may not leave
     publish: Path = Path()
 
     @property
@@ -60,9 +61,13 @@ def expand(project: Project) -> dict[str, Task]:
             for input_name, need in declared.items():
                 if isinstance(need, ProjectPath):
                     where = f"{project.file}: [{cls.table()}] input {input_name!r}"
-                    path = resolve_inside(project.dir, need.path, where)
+                    root = project.own_dir if need.own else project.dir
+                    path = resolve_inside(root, need.path, where)
+                    if need.optional and not path.exists():
+                        continue
                     _refuse_overlap(project, path, where)
                     task.files[input_name] = path
+                    task.file_roots[input_name] = root
                     continue
                 if not isinstance(need, StageOutput):
                     raise TypeError(f"stage {stage_name}: input {input_name!r} is neither "
@@ -133,10 +138,10 @@ def _refuse_overlap(project: Project, path: Path, where: str) -> None:
                           f"would write over it. Choose an 'out' apart from every input")
 
 
-def file_input_digest(path: Path, project: Project, stat_cache: StatCache) -> str:
+def file_input_digest(path: Path, root: Path, stat_cache: StatCache) -> str:
     if not path.exists():
         raise ConfigError(f"input {path} does not exist")
-    check_tree_inside(path, project.dir, f"input {path}")
+    check_tree_inside(path, root, f"input {path}")
     return combine(stat_cache.tree(path))
 
 

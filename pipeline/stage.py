@@ -44,9 +44,14 @@ class StageOutput:
 
 @dataclass(frozen=True)
 class ProjectPath:
-    """A file or folder, relative to the project file's folder, whose content is an input."""
+    """A file or folder whose content is an input: relative to the project's inputs folder
+    (``[project] inputs``), or with ``own=True`` to the project file's own folder (files that
+    belong to this project alone, such as its USD overrides). ``optional``: absent is no input
+    (creating it later is a change like any other)."""
 
     path: str
+    optional: bool = False
+    own: bool = False
 
 
 Input = StageOutput | ProjectPath

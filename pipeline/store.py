@@ -3,17 +3,20 @@
 Layout under a project's ``out`` folder::
 
     <stage>/ or <stage>/<motion>/       published outputs (what users and DCCs open)
-    .avatarbake/store/<task>/<key>/     one entry per stage key (hard links to the same files)
+    .avatarbake/store/<task>/<key>/     one entry per stage key (its own copy of the files)
 
 A stage writes into a temporary sibling of its publish folder (same depth, so relative paths
 between published folders, e.g. USD references, resolve while it runs), then the engine
 
 1. records digests and provenance in ``avatarbake.provenance.json``,
-2. links the files into the store under the stage key (write to a temp name, rename),
+2. copies the files into the store under the stage key (write to a temp name, rename),
 3. swaps the temporary folder into place with renames.
 
 A crash at any point leaves either the old output, no output, or the new one; never a mix.
 Nothing outside ``out`` is ever written: every path is checked to stay inside it.
+
+Published files and store entries never share storage (no hard links): an edit of a published
+file must not reach the cache, and damage to one copy must leave the other to restore from.
 """
 from __future__ import annotations
 
@@ -23,7 +26,7 @@ import secrets
 import shutil
 from pathlib import Path
 
-from pipeline.digest import StatCache, combine
+from pipeline.digest import StatCache, combine, file_digest
 
 PROVENANCE = "avatarbake.provenance.json"
 TMP_MARK = ".tmp-"
@@ -69,27 +72,37 @@ def output_digests(folder: Path, stat_cache: StatCache) -> dict[str, str]:
     return stat_cache.tree(folder, skip=(PROVENANCE,))
 
 
-def check_outputs(folder: Path, manifest: dict, stat_cache: StatCache) -> str | None:
-    """None when every recorded output is present with its recorded digest, else why not."""
+def changed_outputs(folder: Path, manifest: dict, stat_cache: StatCache | None) -> tuple[list[str], list[str]]:
+    """(missing, changed): recorded outputs absent from ``folder``, and present ones whose
+    content no longer has the recorded digest. ``stat_cache`` None hashes every file (what
+    `verify` and a restore do); with one, a file whose size, mtime and inode are unchanged is
+    trusted."""
+    missing, changed = [], []
     for rel, digest in manifest.get("outputs", {}).items():
         path = folder / rel
         if not path.is_file():
-            return f"output missing: {rel}"
-        if stat_cache.digest(path) != digest:
-            return f"output damaged: {rel} (digest changed)"
+            missing.append(rel)
+        elif (file_digest(path) if stat_cache is None else stat_cache.digest(path)) != digest:
+            changed.append(rel)
+    return missing, changed
+
+
+def check_outputs(folder: Path, manifest: dict, stat_cache: StatCache | None) -> str | None:
+    """None when every recorded output is present with its recorded digest, else why not."""
+    missing, changed = changed_outputs(folder, manifest, stat_cache)
+    if missing:
+        return f"output missing: {missing[0]}"
+    if changed:
+        return f"output changed: {changed[0]} (digest differs from the one recorded)"
     return None
 
 
-def _link_tree(src: Path, dst: Path) -> None:
+def _copy_tree(src: Path, dst: Path) -> None:
     for dirpath, _dirnames, filenames in os.walk(src):
         rel = Path(dirpath).relative_to(src)
         (dst / rel).mkdir(parents=True, exist_ok=True)
         for name in filenames:
-            a, b = Path(dirpath) / name, dst / rel / name
-            try:
-                os.link(a, b)
-            except OSError:
-                shutil.copy2(a, b)
+            shutil.copy2(Path(dirpath) / name, dst / rel / name)
 
 
 def _remove(path: Path) -> None:
@@ -121,12 +134,13 @@ class Store:
         return _inside(self.out, self.root / task_slug(task) / key)
 
     def cached(self, task: str, key: str) -> Path | None:
-        """A store entry for this key whose files still match their digests."""
+        """A store entry for this key whose files still have their recorded digests, checked by
+        content (a flipped byte keeps size and mtime)."""
         entry = self.entry(task, key)
         manifest = read_manifest(entry)
         if manifest is None or manifest.get("key") != key:
             return None
-        if check_outputs(entry, manifest, self.stat_cache) is not None:
+        if check_outputs(entry, manifest, None) is not None:
             return None
         return entry
 
@@ -140,7 +154,7 @@ class Store:
         entry = self.entry(manifest["task"], manifest["key"])
         if self.cached(manifest["task"], manifest["key"]) is None:
             staging = make_tmp_dir(entry)
-            _link_tree(tmp, staging)
+            _copy_tree(tmp, staging)
             _swap_into_place(staging, entry, self.trash)
         _swap_into_place(tmp, target, self.trash)
         self.stat_cache.forget(target)
@@ -151,7 +165,7 @@ class Store:
         if entry is None:
             raise StoreError(f"{task}: no intact cache entry for key {key[:12]}")
         tmp = make_tmp_dir(target)
-        _link_tree(entry, tmp)
+        _copy_tree(entry, tmp)
         _swap_into_place(tmp, target, self.trash)
         self.stat_cache.forget(target)
         return read_manifest(target)

@@ -34,11 +34,13 @@ def write_asset(
     garment_path: str | os.PathLike,
     gaussians_path: str | os.PathLike | None = None,
     physics_path: str | os.PathLike | None = None,
+    overrides_path: str | os.PathLike | None = None,
     fps: float,
     provenance: Mapping | None = None,
     frame_range: tuple[float, float] | None = None,
 ) -> Path:
-    """Write asset.usda sublayering (strongest first) physics, gaussians, garment, body.
+    """Write asset.usda sublayering (strongest first) the user's overrides, physics, gaussians,
+    garment, body.
 
     Paths are stored relative to asset.usda, so the asset folder can be moved as a whole.
     frame_range: the body animation's (start, end) time codes, if the asset should play it.
@@ -46,7 +48,7 @@ def write_asset(
     # A bare layer, no stage: a stage would try (and fail) to compose the relative
     # sublayer paths against an in-memory layer that has no folder yet.
     layer = new_layer(ROOT_NAME, provenance, fps, frame_range, file_format="usda")
-    layers = [physics_path, gaussians_path, garment_path, body_path]
+    layers = [overrides_path, physics_path, gaussians_path, garment_path, body_path]
     layer.subLayerPaths = [relative_asset_path(path, p) for p in layers if p is not None]
     return save_layer_atomically(layer, path)
 

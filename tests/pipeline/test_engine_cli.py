@@ -105,15 +105,76 @@ def test_switching_a_parameter_back_comes_from_cache(abproject):
     assert abproject.value("square") == 144
 
 
-def test_corrupted_output_is_detected_and_rebuilt(abproject):
+def test_published_outputs_never_share_storage_with_the_cache(abproject):
+    abproject.cli("build")
+    for published in (abproject.out / "double" / "value.json", abproject.out / "scale" / "walk" / "value.json"):
+        assert published.stat().st_nlink == 1
+    entry = next((abproject.out / ".avatarbake" / "store" / "double").iterdir()) / "value.json"
+    assert entry.stat().st_ino != (abproject.out / "double" / "value.json").stat().st_ino
+
+
+def test_edited_output_stops_the_build_and_is_kept(abproject):
     abproject.cli("build")
     target = abproject.out / "double" / "value.json"
-    target.write_text('{"value": 999}')      # same inode: the store entry is damaged too
+    target.write_text('{"value": 999}')
     plan = abproject.cli("build", "--dry-run").stdout
-    assert "output damaged: value.json" in plan
+    assert "edited   double" in plan and "double/value.json changed since the build wrote it" in plan
+    proc = abproject.cli("build", check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert str(target) in proc.stderr and "--discard-edits" in proc.stderr and "overrides" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert target.read_text() == '{"value": 999}'          # nothing replaced, nothing ran
+    assert abproject.cli("status", check=False).returncode == 1
+    entry = next((abproject.out / ".avatarbake" / "store" / "double").iterdir()) / "value.json"
+    assert '"value": 12' in entry.read_text()                # the cache never saw the edit
+
+
+def test_discard_edits_sets_the_edit_aside_and_restores(abproject):
     abproject.cli("build")
-    assert abproject.ran() == {"double"}     # rebuilt bytes equal the old: no cascade
+    (abproject.out / "double" / "value.json").write_text('{"value": 999}')
+    (abproject.out / "negate" / "notes.txt").write_text("mine\n")    # an added file is an edit too
+    assert abproject.cli("build", check=False).returncode == 2
+    abproject.cli("build", "--discard-edits")
+    assert abproject.ran() == set()                           # restored from the cache, no cascade
     assert abproject.value("double") == 12
+    assert not (abproject.out / "negate" / "notes.txt").exists()
+    aside = list((abproject.out / ".avatarbake" / "discarded").glob("*/double/value.json"))
+    assert len(aside) == 1 and aside[0].read_text() == '{"value": 999}'
+    assert list((abproject.out / ".avatarbake" / "discarded").glob("*/negate/notes.txt"))
+    assert "everything is up to date" in abproject.cli("build").stdout
+
+
+def flip_byte_keeping_mtime(path):
+    st = path.stat()
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def test_verify_finds_damage_that_keeps_size_and_mtime(abproject):
+    abproject.cli("build")
+    assert abproject.cli("verify").stdout.startswith("ok: ")
+    published = abproject.out / "square" / "value.json"
+    flip_byte_keeping_mtime(published)
+    proc = abproject.cli("verify", check=False)
+    assert proc.returncode == 1 and f"{published}: published output of square: content differs" in proc.stdout
+    entry = next((abproject.out / ".avatarbake" / "store" / "half").iterdir()) / "value.json"
+    flip_byte_keeping_mtime(entry)
+    proc = abproject.cli("verify", check=False)
+    assert f"{entry}: cache entry of half: content differs" in proc.stdout
+
+
+def test_a_damaged_cache_entry_is_never_restored(abproject):
+    abproject.cli("build")
+    entry = next((abproject.out / ".avatarbake" / "store" / "half").iterdir()) / "value.json"
+    flip_byte_keeping_mtime(entry)
+    import shutil
+    shutil.rmtree(abproject.out / "half")
+    abproject.cli("build")
+    assert abproject.ran() == {"half"}                       # rebuilt, not restored from damage
+    assert abproject.value("half") == -4
+    assert abproject.cli("verify").returncode == 0           # the rerun replaced the entry
 
 
 def test_force_reruns_named_stage(abproject):
