@@ -3,10 +3,10 @@ shot.usda).
 
 Composition is by sublayering: every layer shares the /Avatar namespace (layout.py), so a
 stronger layer's opinion (physics.usda's fitted values, a bake's time samples, a user's
-edit in asset.usda or shot.usda) overrides a weaker one's without any stage editing
-another's file.
+overrides layer) overrides a weaker one's without any stage editing another's file.
 
-    asset.usda  subLayers = [physics.usda, gaussians.usdc, garment.usdc, body.usdc]
+    asset.usda  subLayers = [overrides (the user's, when there is one), physics.usda,
+                             gaussians.usdc, garment.usdc, body.usdc]
     shot.usda   subLayers = [cache.usdc, ../../asset.usda]
 """
 from __future__ import annotations

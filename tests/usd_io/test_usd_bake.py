@@ -59,6 +59,25 @@ def test_asset_composes_every_layer_and_validates(built_asset):
         assert stage.GetPrimAtPath(path).IsDefined(), path
 
 
+def test_a_users_overrides_layer_is_the_strongest_opinion(built_asset, tmp_path):
+    overrides = tmp_path / "project" / "overrides" / "asset.usda"
+    overrides.parent.mkdir(parents=True)
+    layer = Sdf.Layer.CreateNew(str(overrides))
+    garment = Sdf.CreatePrimInLayer(layer, layout.GARMENT)
+    garment.specifier = Sdf.SpecifierOver
+    Sdf.AttributeSpec(garment, "garmentPhysics:youngsModulus", Sdf.ValueTypeNames.Float).default = 7.5e5
+    layer.Save()
+    asset = usd_io.write_asset(
+        tmp_path / "out" / "asset" / "asset.usda", body_path=built_asset["body"], garment_path=built_asset["garment"],
+        physics_path=built_asset["physics"], overrides_path=overrides, fps=FPS, provenance=PROVENANCE)
+    stage = Usd.Stage.Open(str(asset))
+    assert stage.GetRootLayer().subLayerPaths[0] == "../../project/overrides/asset.usda"
+    value = stage.GetPrimAtPath(layout.GARMENT).GetAttribute("garmentPhysics:youngsModulus").Get()
+    assert value == pytest.approx(7.5e5)          # over physics.usda's fitted 3.5e5
+    without = Usd.Stage.Open(str(built_asset["asset"]))
+    assert without.GetPrimAtPath(layout.GARMENT).GetAttribute("garmentPhysics:youngsModulus").Get() == pytest.approx(3.5e5)
+
+
 def test_every_layer_meets_stage_conventions(built_asset, shot):
     paths = [built_asset[k] for k in ("body", "garment", "gaussians", "physics", "asset")] + [shot["cache"], shot["shot"]]
     for path in paths:
