@@ -98,7 +98,10 @@ class ClickReporter:
     def finished(self, outcome) -> None:
         if outcome.status == "failed":
             self._line(f"FAILED   {outcome.task} after {outcome.wall_s:.1f}s: {outcome.error}", -1)
-            if outcome.log:
+            if outcome.bad_input and outcome.log and self.console.verbosity < 2:
+                self._line(f"         (a problem with the input or settings; the traceback is in {outcome.log}, "
+                           f"or run with -vv)", -1)
+            elif outcome.log:
                 tail = _tail(Path(outcome.log), 15)
                 if tail:
                     self._line("         last lines of " + outcome.log + ":\n" + tail, -1)
@@ -278,6 +281,11 @@ def sweep(ctx, params, motion, frames, dx, substeps, device, batch_size, output,
         if name not in known:
             raise click.BadParameter(f"unknown material field {name!r} (fields: {', '.join(sorted(known))})",
                                      param_hint="--param")
+        for value in values[name]:
+            try:
+                GarmentMaterial(**{name: value})
+            except (ValueError, TypeError) as exc:
+                raise click.BadParameter(f"{name}={value:g}: {exc}", param_hint="--param") from None
     _run_build(ctx, ["ingest"], 1, False, (), 0.0, False, "local", None, None)
     from stages import sweep as sweeps
 
@@ -447,7 +455,7 @@ def _run_build(ctx, targets, jobs, dry_run, force, wait_s, keep_going, executor,
         names = ", ".join(o.task for o in result.failed)
         console.say(f"build failed in {result.wall_s:.1f}s: {names} "
                     f"(ran {ran}; log: {result.log_file})", -1)
-        ctx.exit(EXIT_STAGE_FAILED)
+        ctx.exit(EXIT_USAGE if all(o.bad_input for o in result.failed) else EXIT_STAGE_FAILED)
     console.say(f"built {ran} stage(s) in {result.wall_s:.1f}s; outputs in {project.out} "
                 f"(log: {result.log_file})", -1, err=False)
 

@@ -14,7 +14,11 @@ from typing import Any
 from pipeline.stage import Stage, make_params, registry
 
 MOTION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_\-]{0,63}$")
-PROJECT_KEYS = {"name", "out", "description", "inputs"}
+PROJECT_KEYS = {"name", "out", "description", "inputs", "out_outside_project"}
+# Folders a build must never write into (an `out` typo such as "/usr/lib"), even when
+# [project] out_outside_project allows folders outside the project.
+SYSTEM_FOLDERS = tuple(Path(p) for p in ("/", "/bin", "/boot", "/dev", "/etc", "/lib", "/lib64", "/proc", "/sbin",
+                                          "/sys", "/usr"))
 MOTION_KEYS = {"name", "source", "description"}
 
 
@@ -118,10 +122,16 @@ def load_project(file: Path | str, stages: dict[str, type[Stage]] | None = None)
         file = file / "avatarbake.toml"
     if not file.is_file():
         raise ConfigError(f"{file}: project file not found (create an avatarbake.toml or pass -p)")
-    text = file.read_text(encoding="utf-8")
+    try:
+        text = file.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{file}: not UTF-8 text (TOML files are UTF-8): byte {exc.start} is "
+                          f"{exc.object[exc.start:exc.start + 1]!r}") from None
+    except OSError as exc:
+        raise ConfigError(f"{file}: cannot read the project file: {exc.strerror}") from None
     try:
         raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise ConfigError(f"{file}: not valid TOML: {exc}") from None
     where = _LineFinder(file, text)
     stages = registry() if stages is None else stages
@@ -146,12 +156,27 @@ def load_project(file: Path | str, stages: dict[str, type[Stage]] | None = None)
     out_value = project_table.get("out", "out")
     if not isinstance(out_value, str) or not out_value:
         raise ConfigError(f"{where('project', 'out')}: 'out' must be a non-empty string")
-    # The output folder is the one path allowed outside the project: users choose where
-    # builds land. It may not be the project folder itself or contain it.
+    # Builds write and replace folders inside `out`: it stays inside the project's folder unless
+    # [project] out_outside_project says otherwise, and is never a system folder, the project
+    # folder itself or one of its parents.
     out = (project_dir / out_value).resolve()
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) is a file; it must name a folder "
+                          f"(created by the first build)")
     if out == project_dir or out in project_dir.parents:
         raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) must not be the project "
                           f"folder or one of its parents")
+    allow_outside = project_table.get("out_outside_project", False)
+    if not isinstance(allow_outside, bool):
+        raise ConfigError(f"{where('project', 'out_outside_project')}: 'out_outside_project' must be true or false")
+    if out in SYSTEM_FOLDERS or any(out.is_relative_to(f) for f in SYSTEM_FOLDERS if f != Path("/")) \
+            or out == Path.home().resolve():
+        raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) is a system or home folder; builds write "
+                          f"and replace folders inside 'out': give it a folder of its own")
+    if not allow_outside and not out.is_relative_to(project_dir):
+        raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) lies outside the project's folder "
+                          f"{project_dir}; builds write and replace folders there. Set [project] "
+                          f"out_outside_project = true to build there on purpose (a render volume, say)")
     if inputs_dir != project_dir and (out == inputs_dir or out in inputs_dir.parents or inputs_dir in out.parents):
         raise ConfigError(f"{where('project', 'out')}: 'out' ({out}) must not be the inputs folder "
                           f"({inputs_dir}), one of its parents or inside it")

@@ -48,6 +48,7 @@ class TaskOutcome:
     info: dict = field(default_factory=dict)
     error: str | None = None
     log: str | None = None
+    bad_input: bool = False  # failed on its input or settings (exit 2), not a crash
 
 
 @dataclass
@@ -287,7 +288,8 @@ class Engine:
                                                          wall, error=f"publishing failed: {exc}", log=log)
                     else:
                         outcomes[name] = TaskOutcome(name, "run", decision.reason, "failed", wall,
-                                                     error=event[2], log=log)
+                                                     error=event[2], log=log,
+                                                     bad_input=len(event) > 3 and event[3] == "input")
                     if outcomes[name].status == "failed":
                         _remove_attempts(tmp)
                         _remove_tree(tmp)

@@ -1,7 +1,8 @@
 """Executors run task specs and report events back to the engine.
 
 Events are tuples: ``("progress", task, done, total, label)``, ``("done", task, info)``,
-``("failed", task, message)``. The local executor runs each task in its own spawned process,
+``("failed", task, message, kind)`` (kind "input": bad input or settings, "stage": anything
+else; an executor that cannot tell sends no kind). The local executor runs each task in its own spawned process,
 so a crash (or SIGKILL) of one stage is reported as that stage's failure.
 """
 from __future__ import annotations
@@ -184,10 +185,10 @@ class DaskExecutor:
             try:
                 events.append(("done", task, future.result()))
             except Exception as exc:  # the stage's own error, or KilledWorker after retries
-                from pipeline.stage import StageError
+                from pipeline.stage import StageError, is_input_error
 
-                message = str(exc) if isinstance(exc, StageError) else f"{type(exc).__name__}: {exc}"
-                events.append(("failed", task, message))
+                message = str(exc) if isinstance(exc, StageError) or is_input_error(exc) else f"{type(exc).__name__}: {exc}"
+                events.append(("failed", task, message, "input" if is_input_error(exc) else "stage"))
         return events
 
     def cancel_all(self) -> None:

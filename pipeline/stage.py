@@ -29,6 +29,17 @@ class StageError(Exception):
     """A stage failed for a reason it can state (bad input, unstable simulation...)."""
 
 
+class InputError(StageError):
+    """The stage's input or settings are wrong (a capture file, a parameter the scene cannot
+    take): the message names the file or setting and the problem; the build exits 2, as for a
+    bad project file, and shows no traceback. Libraries below the pipeline (the solver) mark
+    their own such errors with a class attribute ``bad_input = True`` instead."""
+
+
+def is_input_error(exc: BaseException) -> bool:
+    return isinstance(exc, InputError) or bool(getattr(exc, "bad_input", False))
+
+
 @dataclass(frozen=True)
 class StageOutput:
     """The published output folder of another stage.
@@ -222,6 +233,8 @@ def make_params(params_cls: type, values: dict, where: Callable[[str], str]) -> 
         if not _type_ok(value, annotation):
             raise ConfigError(f"{where(key)}: {key!r} must be {type_name(annotation)}, "
                               f"got {type(value).__name__} {value!r}")
+        if not _all_finite(value):
+            raise ConfigError(f"{where(key)}: {key!r} must be a finite number, got {value!r}")
         choices = fields[key].metadata.get("choices")
         if choices is not None and value not in choices:
             raise ConfigError(f"{where(key)}: {key!r} must be one of {list(choices)}, got {value!r}")
@@ -232,6 +245,19 @@ def make_params(params_cls: type, values: dict, where: Callable[[str], str]) -> 
                 raise ConfigError(f"{where(key)}: {key!r} {problem}")
         kwargs[key] = _coerce(value, annotation)
     return params_cls(**kwargs)
+
+
+def _all_finite(value: Any) -> bool:
+    """TOML has inf and nan; no stage parameter means either (and inf passes a `> 0` check)."""
+    import math
+
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, (list, tuple)):
+        return all(_all_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_all_finite(v) for v in value.values())
+    return True
 
 
 def params_to_dict(params: Any) -> dict:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 from pipeline.registry import load_stages
-from pipeline.stage import Context, StageError, make_params
+from pipeline.stage import Context, StageError, is_input_error, make_params
 
 
 def run_task(spec: dict, send: Callable[[tuple], None]) -> dict:
@@ -57,9 +57,9 @@ def child_main(spec: dict, conn) -> None:
             info = run_task(spec, conn.send)
         except BaseException as exc:  # report everything, including KeyboardInterrupt
             traceback.print_exc()
-            message = str(exc) if isinstance(exc, StageError) else f"{type(exc).__name__}: {exc}"
+            message = str(exc) if isinstance(exc, StageError) or is_input_error(exc) else f"{type(exc).__name__}: {exc}"
             with contextlib.suppress(Exception):
-                conn.send(("failed", spec["task"], message))
+                conn.send(("failed", spec["task"], message, "input" if is_input_error(exc) else "stage"))
             sys.stdout.flush()
             os._exit(1)
         conn.send(("done", spec["task"], info))

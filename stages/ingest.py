@@ -10,7 +10,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.stage import ProjectPath, Stage, StageError, StageOutput, register
+from pipeline.stage import InputError, ProjectPath, Stage, StageOutput, register
 
 ARRAYS = "capture.npz"
 IMAGES = "images.npz"
@@ -46,9 +46,13 @@ class Ingest(Stage):
         if (root / "capture").is_dir() and not (root / "capture.json").exists():
             root = root / "capture"          # the synth stage publishes <out>/capture/
         try:
-            capture = load_capture(root)
+            self._normalise(ctx, load_capture(root))
         except CaptureError as exc:
-            raise StageError(f"invalid capture: {exc}") from None
+            raise InputError(f"invalid capture: {exc}") from None
+
+    def _normalise(self, ctx, capture):
+        import numpy as np
+
         cams = list(capture.cameras.values())
         arrays = {
             "fps": np.float64(capture.fps),
@@ -138,7 +142,7 @@ class Ingested:
         for clip in self.summary["clips"]:
             if clip["name"] == name:
                 return clip
-        raise StageError(f"capture has no clip {name!r} (clips: "
+        raise InputError(f"capture has no clip {name!r} (clips: "
                          f"{', '.join(c['name'] for c in self.summary['clips'])})")
 
     def clip_slice(self, name: str) -> slice:
@@ -153,7 +157,7 @@ class Ingested:
     def require_cameras(self, stage: str) -> None:
         """Appearance stages need images: a physics-only capture stops them with a clear message."""
         if not self.has_cameras:
-            raise StageError(f"[{stage}] the capture is physics-only (capture.json lists no cameras): it has no "
+            raise InputError(f"[{stage}] the capture is physics-only (capture.json lists no cameras): it has no "
                              f"images to fit or judge appearance with. Build the physics targets only, e.g. "
                              f"`avatarbake build eval_physics` or `avatarbake build simulate`")
 

@@ -19,7 +19,8 @@ class SimulateParams:
                                                "help": "substeps per frame requested (raised by the CFL bound when needed); "
                                                        "0: the ones the material was fitted with (fit.json substeps_used)"})
     device: str = field(default="cpu", metadata={"help": "'cpu' or 'cuda[:N]'"})
-    max_frames: int = field(default=0, metadata={"help": "simulate only the first N frames of each motion (0 = all)"})
+    max_frames: int = field(default=0, metadata={"check": lambda v: None if v >= 0 else "must be >= 0 (0 = all frames)",
+                                                 "help": "simulate only the first N frames of each motion (0 = all)"})
     train_clip: str = "train"
     start_velocity: bool = field(default=True, metadata={"help": "start a capture motion's garment with the velocity of its first "
                                                                  "tracked frames (a clip seldom starts at rest); off: at rest"})
@@ -54,6 +55,14 @@ def fitted_substeps(fit_dir) -> int | None:
     return _fit_settings(fit_dir)[1]
 
 
+def scene_timing(timing: dict) -> tuple[dict, dict]:
+    """A solver run's timing dict split into what the scene and settings determine (grid size,
+    collider samples, retries: stage output) and clock readings (keys ending in _s: the
+    provenance file, so that two runs of the same inputs write the same bytes)."""
+    clock = {k: v for k, v in timing.items() if k.endswith("_s")}
+    return {k: v for k, v in timing.items() if k not in clock}, clock
+
+
 def fit_settings_mismatch(fit_dir, dx: float, substeps: int) -> str | None:
     """Why the fitted material may not hold at these settings, or None.
 
@@ -74,7 +83,7 @@ def fit_settings_mismatch(fit_dir, dx: float, substeps: int) -> str | None:
 @register
 class Simulate(Stage):
     name = "simulate"
-    version = 7
+    version = 8
     Params = SimulateParams
     fan_out = "motion"
     outputs = (OUTPUT, REPORT)
@@ -136,7 +145,7 @@ class Simulate(Stage):
             "start": "tracked velocity" if start_velocity is not None else "rest",
             "substeps_taken": result.substeps.tolist(), "success": bool(ok.all()),
             "failures": failures, "max_edge_stretch": float(result.max_edge_stretch[0].max()),
-            "max_depth_m": float(result.max_depth[0].max()), "timing": result.timing,
+            "max_depth_m": float(result.max_depth[0].max()), "solver": scene_timing(result.timing)[0],
             "device": p.device, "material": material.__dict__ if hasattr(material, "__dict__") else str(material),
             "scene": scene_info, "resolution_warning": coarse, "fit_settings_warning": mismatch,
         }
@@ -154,6 +163,8 @@ class Simulate(Stage):
                      local_transforms=(motion.local_transforms if motion.local_transforms is not None
                                        else np.zeros((0, 0, 4, 4))),
                      frame_start=np.int64(motion.frame_start), fps=np.float64(motion.fps), ok=ok))
-        ms = result.timing.get("ms_per_frame") or result.timing.get("sim_ms_per_frame")
-        ctx.record(device=p.device, frames=n, success=bool(ok.all()), ms_per_frame=ms)
+        clock = scene_timing(result.timing)[1]
+        ms = 1000 * float(np.median(clock["frame_s"][1:] or clock["frame_s"])) if clock.get("frame_s") else None
+        ctx.record(device=p.device, frames=n, success=bool(ok.all()), ms_per_frame=ms,
+                   total_s=clock.get("total_s"), frame_s=clock.get("frame_s"))
 

@@ -3,11 +3,12 @@
 from .material import GarmentMaterial, reference_stiffness_to_si, scale_rest_shape
 from .model import Control, Model, State, build_model, clone_state, initial_state, make_control
 from .simulate import SimResult, push_out_of_body, simulate_garment
-from .solver import MPMSolver, SolverConfig
+from .solver import GridTooLarge, MPMSolver, SolverConfig
 
 __all__ = [
     "Control",
     "GarmentMaterial",
+    "GridTooLarge",
     "push_out_of_body",
     "MPMSolver",
     "Model",

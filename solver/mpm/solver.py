@@ -30,6 +30,16 @@ assert BOUNDS_THREADS % 32 == 0
 CHAINED_KERNELS = (et.p2g_particles, col.splat_body, col.prepare_samples, gr.update_nodes, gr.clear_grid, k.g2p_vertices,
                    k.update_elements, k.element_stress, k.particle_bounds, k.centre_grid)
 GRID_BYTES_PER_NODE = 16 + 12 + 16 + 16 + 16  # momentum+mass, v, collider velocity+weight, collider normal, attachment
+# Above this many nodes an instance's grid is a setting mistake (a dx far below the garment's
+# scale), not a scene: 2^27 nodes is 512^3, 10 GB of grid, ~850 nodes across a 1 m box at dx
+# extent/100's finest useful value; Warp's int32 indexing also ends at 2^31 nodes over a batch.
+MAX_GRID_NODES = 1 << 27
+
+
+class GridTooLarge(ValueError):
+    """The grid the scene needs at this dx is beyond MAX_GRID_NODES: a setting problem."""
+
+    bad_input = True  # the pipeline reports it as a bad setting (exit 2), not a crash
 
 
 @dataclasses.dataclass
@@ -280,8 +290,14 @@ class MPMSolver:
     # ------------------------------------------------------------------ grid management
 
     def _allocate(self, dims):
+        n = int(np.prod([int(d) for d in dims], dtype=np.int64))
+        if n > MAX_GRID_NODES or n * self.model.n_instances >= 1 << 31:
+            box = [round(float(d - 1) * self.dx, 3) for d in dims]
+            raise GridTooLarge(
+                f"grid too large: {'x'.join(str(int(d)) for d in dims)} = {n:,} nodes ({n * GRID_BYTES_PER_NODE / 1e9:.1f} GB) "
+                f"for a {box[0]} x {box[1]} x {box[2]} m box at dx {self.dx:g} m, over the limit of {MAX_GRID_NODES:,} "
+                f"nodes; use a larger dx (production: the garment's extent / 100)")
         self.dims = tuple(int(d) for d in dims)
-        n = self.dims[0] * self.dims[1] * self.dims[2]
         self.n_nodes = n
         total = n * self.model.n_instances
         dev = self.device

@@ -17,6 +17,7 @@ import json
 import math
 import re
 import struct
+import zipfile
 import zlib
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,17 @@ DEGENERATE_FACE_TOLERANCE = 1e-3
 ROTATION_TOLERANCE = 1e-4
 SKIN_WEIGHT_TOLERANCE = 1e-3
 BARYCENTRIC_TOLERANCE = 1e-4
+
+
+# capture.json, attachment.json and the like are manifests of a few kB to a few MB (a
+# per-frame list for long clips); anything far above is not a capture file.
+MAX_JSON_BYTES = 64_000_000
+
+
+# A capture's frame rate and a garment vertex's distance off the body where it is attached:
+# beyond these a value is a mistake (a time step of minutes, an attachment a metre off the body).
+MIN_FPS, MAX_FPS = 1.0, 1000.0
+MAX_NORMAL_OFFSET_M = 0.25
 
 
 class CaptureError(Exception):
@@ -664,16 +676,27 @@ class _CaptureReader:
         if not path.is_file():
             self.problem(path, f"missing {what}")
             raise _Stop
+        size = path.stat().st_size
+        if size > MAX_JSON_BYTES:
+            self.problem(path, f"{what} is {size / 1e6:.0f} MB; the format's JSON files are small "
+                               f"(at most {MAX_JSON_BYTES // 1_000_000} MB): refusing to parse it")
+            raise _Stop
         try:
             return json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             self.problem(path, f"{what} is not valid JSON ({exc})")
             raise _Stop from None
+        except RecursionError:
+            self.problem(path, f"{what} is nested too deeply to be a capture file")
+            raise _Stop from None
 
     def schema_problems(self, path: Path, value: Any, definition: str | None) -> bool:
         schema = load_capture_schema()
         sub = schema if definition is None else {"$ref": f"#/$defs/{definition}"}
-        found = check_json_schema(value, sub, schema)
+        try:
+            found = check_json_schema(value, sub, schema)
+        except RecursionError:
+            found = ["nested too deeply to be a capture file"]
         for text in found:
             self.problem(path, text)
         return not found
@@ -689,6 +712,9 @@ class _CaptureReader:
         except _Stop:
             return None
         self.fps = float(manifest["fps"])
+        if not MIN_FPS <= self.fps <= MAX_FPS:
+            self.problem(self.root / MANIFEST_NAME, f"fps {self.fps:g} is outside {MIN_FPS:g}..{MAX_FPS:g} frames a second")
+            return None
         self.start, self.end = manifest["frames"]["start"], manifest["frames"]["end"]
         self.frames = list(range(self.start, self.end + 1))
         clips = self.read_clips(manifest)
@@ -884,7 +910,7 @@ class _CaptureReader:
         try:
             with np.load(path, allow_pickle=False) as npz:
                 arrays = {key: npz[key] for key in npz.files}
-        except (OSError, ValueError, EOFError, zlib.error) as exc:
+        except (OSError, ValueError, EOFError, zlib.error, zipfile.BadZipFile) as exc:
             self.problem(path, f"cannot read body rig ({exc})")
             raise _Stop from None
         required = {"rest_vertices": 2, "faces": 2, "uv": 2, "joint_names": 1, "parents": 1,
@@ -975,6 +1001,10 @@ class _CaptureReader:
         faces = np.array(document["body_faces"], np.int64)
         bary = np.array(document["barycentric"], np.float64)
         offset = np.array(document.get("normal_offset", np.zeros(len(ids))), np.float64)
+        if offset.ndim == 1 and not (np.isfinite(offset).all() and np.abs(offset).max(initial=0.0) <= MAX_NORMAL_OFFSET_M):
+            self.problem(path, f"normal_offset must be finite and within +-{MAX_NORMAL_OFFSET_M:g} m of the body surface "
+                               f"(largest: {np.abs(offset).max():g} m)")
+            raise _Stop
         if not (len(ids) == len(faces) == len(bary) == len(offset)):
             self.problem(path, f"vertex_ids, body_faces, barycentric and normal_offset must have the same "
                                f"length, got {len(ids)}, {len(faces)}, {len(bary)}, {len(offset)}")

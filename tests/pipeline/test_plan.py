@@ -132,3 +132,50 @@ def test_an_output_folder_overlapping_an_input_is_refused(tmp_path, out):
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
     assert ("overlaps the output folder" in proc.stderr) or ("must not be the project folder" in proc.stderr)
+
+
+def _dry_run(folder):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(folder), "build", "--dry-run"],
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("project, expected", [
+    ('out = "../elsewhere"', "lies outside the project's folder"),
+    ('out = "/etc/avatar"\nout_outside_project = true', "system or home folder"),
+    ('out = "/usr/lib"\nout_outside_project = true', "system or home folder"),
+    ('out = "a_file"', "is a file; it must name a folder"),
+    ('out_outside_project = "yes"', "must be true or false"),
+])
+def test_output_folders_that_would_write_where_they_should_not_are_refused(tmp_path, project, expected):
+    folder = tmp_path / "proj"
+    folder.mkdir()
+    (folder / "a_file").write_text("not a folder\n")
+    (folder / "avatarbake.toml").write_text(f'[project]\nname = "x"\n{project}\n')
+    proc = _dry_run(folder)
+    assert proc.returncode == 2 and expected in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert str(folder / "avatarbake.toml") in proc.stderr or "avatarbake.toml" in proc.stderr
+
+
+def test_an_output_folder_outside_the_project_is_allowed_on_purpose(tmp_path):
+    folder = tmp_path / "proj"
+    folder.mkdir()
+    (folder / "capture").mkdir()
+    (folder / "avatarbake.toml").write_text('[project]\nname = "x"\nout = "../renders"\nout_outside_project = true\n')
+    proc = _dry_run(folder)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("table", ['[simulate]\ndx = inf', '[simulate]\ndx = nan', '[simulate]\nmax_frames = -3',
+                                   '[eval_physics]\noracle_decades = [0.5, inf]'])
+def test_non_finite_and_negative_settings_are_refused_before_anything_runs(tmp_path, table):
+    (tmp_path / "capture").mkdir()
+    (tmp_path / "avatarbake.toml").write_text(f'[project]\nname = "x"\n[capture]\npath = "capture"\n{table}\n')
+    proc = _dry_run(tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "avatarbake.toml:" in proc.stderr and ("finite" in proc.stderr or ">= 0" in proc.stderr)
+
+
+def test_a_project_file_that_is_not_utf8_is_named(tmp_path):
+    (tmp_path / "avatarbake.toml").write_bytes(b'[project]\nname = "\xff\xfe"\n')
+    proc = _dry_run(tmp_path)
+    assert proc.returncode == 2 and "not UTF-8" in proc.stderr and "Traceback" not in proc.stderr

@@ -54,8 +54,10 @@ def test_outputs_are_valid_usd_and_reports(built):
         assert usd_io.validation_errors(out / layer) == [], layer
     assert usd_io.validation_errors(out / "bake/test/shot.usda", shot_range=(4.0, 7.0)) == []
     fit = json.loads((out / "fit_physics/fit.json").read_text())
-    for key in ("wall_s", "iterations", "simulations", "device", "jacobian_singular_values", "loss_curve"):
+    for key in ("iterations", "simulations", "device", "jacobian_singular_values", "loss_curve"):
         assert key in fit
+    assert "wall_s" not in fit        # clock readings go to the provenance file: same inputs, same bytes
+    assert json.loads((out / "fit_physics/avatarbake.provenance.json").read_text())["info"]["fit_wall_s"] > 0
     assert fit["simulations"] >= 5 + 3       # the scan batch plus one LM iteration at least
     evaluation = json.loads((out / "eval_physics/eval_physics.json").read_text())
     for label in ("fitted", "default", "isotropic"):
@@ -101,5 +103,5 @@ def test_a_physics_only_capture_builds_the_physics_and_refuses_appearance_by_nam
     assert evaluation["frames"] == 4 and evaluation["settings"]["start"] == "tracked velocity"
     proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "-p", str(tmp_path), "build", "fit_appearance"],
                           capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 1
+    assert proc.returncode == 2          # a capture that cannot serve the stage: bad input
     assert "physics-only" in proc.stdout + proc.stderr and "fit_appearance" in proc.stdout + proc.stderr
