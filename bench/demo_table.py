@@ -31,6 +31,8 @@ def table(out: Path) -> str:
     phys = _read(out, "eval_physics/eval_physics.json")
     app = _read(out, "eval_appearance/eval_appearance.json")
     fit = _read(out, "fit_physics/fit.json")
+    # the fit's wall time is in the stage's provenance (builds of older revisions: in fit.json)
+    fit_wall = _read(out, "fit_physics/avatarbake.provenance.json")["info"].get("fit_wall_s", fit.get("wall_s"))
     sim = _read(out, f"simulate/{phys['motion']}/simulate.json")
     prov = _read(out, "eval_physics/avatarbake.provenance.json")
     rev = prov.get("git_rev") or prov.get("tool", {}).get("git_rev") or "?"
@@ -53,7 +55,7 @@ def table(out: Path) -> str:
         f"CD order fitted < default < isotropic: **{order}**. Fit: E = {fit['youngs_modulus']:.3g} Pa at ρ = "
         f"{fit['fixed']['density']:g} kg/m³, α = {fit['rest_shape_alpha']:.4f}, rms {1e3 * fit['initial_rms_m']:.2f} → "
         f"{1e3 * fit['rms_m']:.2f} mm over a {fit['window']['frames']}-frame window, {fit['iterations']} LM iterations, "
-        f"{fit['simulations']} simulations in {fit['batches']} batched launches, {fit['wall_s']:.0f} s on {fit['device']} "
+        f"{fit['simulations']} simulations in {fit['batches']} batched launches, {fit_wall:.0f} s on {fit['device']} "
         f"(dx {100 * fit['dx']:g} cm). Test-motion simulation: every frame passes the DESIGN checks: "
         f"{'yes' if sim['success'] else 'no'} (max edge stretch {sim['max_edge_stretch']:.2f}×, deepest vertex "
         f"{100 * sim['max_depth_m']:.2f} cm inside the body).",
@@ -67,14 +69,14 @@ PROD_END = "<!-- accuracy-table:end -->"
 
 
 def production_runs(results: Path) -> list[tuple[str, dict]]:
-    """The production-settings runs of bench/physics_transfer.py on the demo scene, newest file last."""
+    """The production-settings runs of bench/physics_transfer.py, by file name (every capture)."""
     runs = []
     for path in sorted(results.glob("physics-transfer-*.json")):
         record = json.loads(path.read_text())
         if record.get("experiment") != "fit":
             continue
         for run in record.get("runs", []):
-            if run.get("case", "").startswith("demo"):
+            if run.get("case"):
                 runs.append((path.name, dict(run, card=record["machine"].get("card"), git_rev=record.get("git_rev"),
                                              substeps=record["settings"]["substeps"],
                                              frames=record["settings"]["frames"], samples=record["samples"])))
@@ -86,8 +88,8 @@ def accuracy_table(out: Path, results: Path) -> str:
     phys = _read(out, "eval_physics/eval_physics.json")
     fit = _read(out, "fit_physics/fit.json")
     lines = [PROD_BEGIN,
-             "| where | truth | dx | substeps | window | start | fitted E [Pa] | fitted CD×10³ / F | default CD×10³ / F "
-             "| isotropic CD×10³ | oracle CD×10³ (E) | file |",
+             "| where | capture (truth) | dx | substeps | window | start | fitted E [Pa] | fitted CD×10³ / F "
+             "| default CD×10³ / F | isotropic CD×10³ | oracle CD×10³ (E) | file |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     oracle = phys.get("oracle") or {}
     best = oracle.get("best") or {}
@@ -100,19 +102,56 @@ def accuracy_table(out: Path, results: Path) -> str:
         f"| {best.get('cd_x1e3', float('nan')):.3f} ({best.get('youngs_modulus', float('nan')):.3g}) | `out/demo` |")
     for name, run in production_runs(results):
         t = run["test"]
-        settings = run.get("truth_settings") or ({"substeps": 120, "iterations": 40} if run["case"] == "demo4"
-                                                 else {"substeps": 30, "iterations": 10})
-        truth = (f"{settings['substeps']}×{settings['iterations']} VBD, "
-                 + ("made on the GPU" if run["case"] == "demo4" else f"the capture at `{run['git_rev']}`"))
+        # the committed capture was 30x10 until it was regenerated at 120x40 (the first GPU round's
+        # "demo" run, ffff1dd); every generated case is 120x40
+        old_capture = run["case"] == "demo" and run["git_rev"] == "ffff1dd"
+        settings = run.get("truth_settings") or ({"substeps": 30, "iterations": 10} if old_capture
+                                                 else {"substeps": 120, "iterations": 40})
+        truth = {"demo4": "the demo's scene, {v} VBD made on the GPU",
+                 "demo": "the demo capture, {v} VBD",
+                 "stiff": "5× stiffer cloth, jump → fast spin, {v} VBD made on the GPU",
+                 "soft": "5× softer cloth, arm raise → walk, {v} VBD made on the GPU"}.get(
+            run["case"], run["case"] + ", {v} VBD").format(v=f"{settings['substeps']}×{settings['iterations']}")
         start = "tracked velocity" if run["variant"].startswith("velocity") else "rest"
         lines.append(
-            f"| production, {run['card']} | {truth} | {run['dx'] * 1000:.1f} mm | {run['substeps']} "
+            f"| production, {run['card']} | {truth} | {run['dx'] * 1000:.1f} mm | {run.get('eval_substeps', run['substeps'])} "
             f"| {run['frames']} frames{' (most motion)' if run['variant'].endswith('-motion') else ''} | {start} "
             f"| {run['fit']['youngs_modulus']:.3g} | {t['fitted']['cd_x1e3']:.3f} / {t['fitted']['fscore']:.1f} "
             f"| {t['default']['cd_x1e3']:.3f} / {t['default']['fscore']:.1f} | {t['isotropic']['cd_x1e3']:.3f} "
             f"| {run['oracle_best']['cd_x1e3']:.3f} ({run['oracle_best']['youngs_modulus']:.3g}) | `{name}` |")
+    lines += production_builds(results)
     lines.append(PROD_END)
     return "\n".join(lines)
+
+
+def production_builds(results: Path) -> list[str]:
+    """A paragraph per `avatarbake build` of examples/production (bench/production_results.py)."""
+    lines = []
+    for path in sorted(results.glob("production-*.json")):
+        record = json.loads(path.read_text())
+        stages = record["stages"]
+        fit = stages.get("fit_physics", {}).get("outputs", {}).get("fit.json")
+        sim = stages.get("simulate/test", {}).get("outputs", {}).get("simulate.json")
+        app = stages.get("eval_appearance", {}).get("outputs", {}).get("eval_appearance.json")
+        parts = [f"`avatarbake build` of `examples/production` ({record['card']}, `{record['git_rev']}`):"]
+        if fit:
+            w = fit["window"]
+            parts.append(f"fit E {fit['youngs_modulus']:.3g} Pa, α {fit['rest_shape_alpha']:.4f} on {w['frames']} frames "
+                         f"from frame {w['first_frame']} (rms {1e3 * fit['initial_rms_m']:.2f} → {1e3 * fit['rms_m']:.2f} mm, "
+                         f"{fit['substeps_used']} substeps, dx {1e3 * fit['dx']:g} mm);")
+        if sim:
+            parts.append(f"the test motion's {sim['frames']} frames "
+                         f"{'all pass' if sim['success'] else 'do not all pass'} the checks (max edge stretch "
+                         f"{sim['max_edge_stretch']:.2f}×);")
+        if app:
+            parts.append(f"appearance PSNR {app['psnr']:.2f} dB, SSIM {app['ssim']:.3f}, foreground {app['psnr_fg']:.1f} dB "
+                         f"at {app['width']} px;")
+        timed = ", ".join(f"{name} {v['wall_s']:.0f} s" for name, v in stages.items() if v.get("wall_s") is not None)
+        parts.append(f"stage times {timed}.")
+        if record["not_finished"]:
+            parts.append(f"Not finished: {', '.join(record['not_finished'])}.")
+        lines += ["", " ".join(parts) + f" (`{path.name}`)"]
+    return lines
 
 
 def _replace(text: str, begin: str, end: str, body: str) -> str:

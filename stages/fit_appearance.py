@@ -91,7 +91,7 @@ def splat_sets(model, vertices, faces, num_body_faces, device="cpu"):
 @register
 class FitAppearance(Stage):
     name = "fit_appearance"
-    version = 1
+    version = 2
     Params = FitAppearanceParams
     outputs = ("gaussians.usdc", "gaussians.ply", ARRAYS, REPORT)
     description = "mesh-bound Gaussians fitted to the training images (+ no-shadow ablation)"
@@ -145,7 +145,7 @@ class FitAppearance(Stage):
         report = {"device": p.device, "train_clip": p.train_clip,
                   "frames": [int(i) for i in idx + int(cap["frame_range"][0])],
                   "cameras": int(len(data.cameras)), "width": int(images.shape[3]), "height": int(images.shape[2])}
-        models = {}
+        models, wall = {}, {}
         t_all = time.perf_counter()
         total = p.iterations * len(runs)
         for k, (prefix, shadow) in enumerate(runs):
@@ -160,13 +160,14 @@ class FitAppearance(Stage):
             models[prefix] = model
             arrays.update({prefix + key: v for key, v in model.to_arrays().items()})
             ids = model.params["face_ids"]
-            entry = {"shadow": shadow, "iterations": p.iterations, "wall_s": hist["wall_s"],
+            wall[prefix or "model"] = hist["wall_s"]
+            entry = {"shadow": shadow, "iterations": p.iterations,
                      "gaussians": int(model.count), "gaussians_body": int((ids < nbf).sum()),
                      "gaussians_garment": int((ids >= nbf).sum()), "loss": hist["loss"], "psnr": hist["psnr"],
                      "gaussians_curve": hist["gaussians"],
                      "final_psnr_mean20": float(np.nanmean(hist["psnr"][-20:]))}
             report["model" if prefix == "" else "no_shadow"] = entry
-        report["wall_s"] = time.perf_counter() - t_all
+        wall_all = time.perf_counter() - t_all
         report["gaussians"] = report["model"]["gaussians"]
 
         with open(ctx.out / ARRAYS, "wb") as fh:
@@ -183,7 +184,8 @@ class FitAppearance(Stage):
             opacities=np.concatenate([np.asarray(s.opacities) for s in merged]),
             sh_coefficients=np.concatenate([s.sh_coefficients for s in merged])))
         (ctx.out / REPORT).write_text(json.dumps(report, indent=1))
-        ctx.record(device=p.device, gaussians=report["gaussians"], train_wall_s=round(report["wall_s"], 2),
+        ctx.record(device=p.device, gaussians=report["gaussians"], train_wall_s=round(wall_all, 2),
+                   train_wall_s_each={k: round(v, 2) for k, v in wall.items()},
                    psnr=round(report["model"]["final_psnr_mean20"], 2))
 
 

@@ -50,7 +50,7 @@ class FitPhysicsParams:
 @register
 class FitPhysics(Stage):
     name = "fit_physics"
-    version = 6
+    version = 7
     Params = FitPhysicsParams
     outputs = ("physics.usda", PHYSICS_JSON, "fit.json")
     description = "fit E (E/rho) and the rest-shape scale alpha to the tracked garment (LM, batched)"
@@ -131,7 +131,7 @@ class FitPhysics(Stage):
             "rms_m": math.sqrt(2 * fit.cost), "initial_rms_m": initial_rms,
             "loss_curve": [h["cost"] for h in fit.history] + [fit.cost],
             "iterations": fit.iterations, "simulations": fit.evaluations, "batches": fit.batches,
-            "converged": fit.converged, "wall_s": fit.wall_s, "device": p.device,
+            "converged": fit.converged, "device": p.device,
             "jacobian_singular_values": fit.jacobian_singular_values.tolist(),
             "window": {"clip": p.train_clip, "frames": int(window.stop - window.start), "choice": p.window,
                        "first_frame": int(cap["frame_range"][0]) + window.start, **motion},
@@ -150,7 +150,7 @@ class FitPhysics(Stage):
                                                        indent=2))
         (ctx.out / "fit.json").write_text(json.dumps(record, indent=2))
         ctx.record(device=p.device, iterations=fit.iterations, simulations=record["simulations"],
-                   rms_mm=record["rms_m"] * 1000)
+                   rms_mm=record["rms_m"] * 1000, fit_wall_s=fit.wall_s)
 
 
 def _sensitivity(simulate, tracked, material):

@@ -23,6 +23,7 @@ import json
 from dataclasses import dataclass, field
 
 from pipeline.stage import Stage, StageError, StageOutput, positive, register
+from pipeline.store import read_manifest
 
 OUTPUT = "peer.json"
 
@@ -61,7 +62,7 @@ def median_after_first(frame_s) -> float:
 @register
 class Peer(Stage):
     name = "peer"
-    version = 3
+    version = 4
     Params = PeerParams
     outputs = (OUTPUT,)
     description = "Newton VBD (default material) and our dense-grid mode vs our moving box: time and CD"
@@ -164,8 +165,9 @@ class Peer(Stage):
             positions = data["positions"][:k]
         if len(positions) < k:
             raise StageError(f"[peer] simulate[{p.motion}] has {len(positions)} frames, fewer than frames = {k}")
-        timing = sim_report.get("timing", {})
-        frame_s = timing.get("frame_s", [])[:k - 1]
+        timing = sim_report.get("solver", {})
+        sim_manifest = read_manifest(sim_dir) or {}
+        frame_s = (sim_manifest.get("info", {}).get("frame_s") or [])[:k - 1]
         rows.append({"name": "ours_moving_box", "label": "ours, moving box (simulate stage)",
                      "simulator": "solver.mpm (default)", **score(positions),
                      "ok": bool(sim_report.get("success", True)), "reason": "",
@@ -174,7 +176,7 @@ class Peer(Stage):
                      "substeps_taken": sim_report.get("substeps_taken", [])[:k - 1],
                      "grid_dims": timing.get("grid_dims"), "grid_nodes": timing.get("grid_nodes_per_instance"),
                      "grid_bytes": timing.get("grid_bytes"), "device": sim_report.get("device"),
-                     "timing_source": f"simulate[{p.motion}]/simulate.json (its own run)"})
+                     "timing_source": f"simulate[{p.motion}]/avatarbake.provenance.json (its own run)"})
         out = {"motion": p.motion, "source": entry["source"], "frames": k, "frame_start": int(motion.frame_start),
                "fps": float(motion.fps), "device": p.device, "host": platform.node(), "samples": p.samples,
                "metric_frames": "simulated frames 1..K-1 against the capture's tracked meshes",

@@ -83,8 +83,9 @@ def make_fake_build(root: Path, seed: int = 0, skip: tuple[str, ...] = ()) -> di
         with open(d / "garment.npz", "wb") as fh:
             np.savez(fh, positions=sim.astype(np.float32), body_vertices=np.stack([body] * n_frames).astype(np.float32),
                      frame_start=np.int64(frame_start), fps=np.float64(25.0))
-        (d / "simulate.json").write_text(json.dumps({"timing": {"frame_s": [r(1, 2) for _ in range(n_frames - 1)]}}))
-        _prov(d, "simulate[test]", r(5, 20), {"device": "cpu", "frames": n_frames},
+        (d / "simulate.json").write_text(json.dumps({"solver": {"grid_dims": [10, 10, 10]}}))
+        _prov(d, "simulate[test]", r(5, 20), {"device": "cpu", "frames": n_frames,
+                                              "frame_s": [r(1, 2) for _ in range(n_frames - 1)]},
               {"dx": 0.04, "substeps": 20, "device": "cpu", "train_clip": "train", "max_frames": 0},
               motion={"name": "test", "source": "capture:test"}, created="2026-12-14T04:00:03+00:00")
         inputs["simulate[test]"] = d

@@ -99,8 +99,8 @@ def test_peer_runs_newton_default_and_our_dense_grid(built):
     assert dense["dx"] == box["dx"] == 0.05
     lo, hi = dense["box"]
     assert max(h - l for l, h in zip(lo, hi)) == pytest.approx(min(h - l for l, h in zip(lo, hi)))  # a cube
-    sim = json.loads((built / "simulate/test/simulate.json").read_text())
-    assert box["frame_s"] == sim["timing"]["frame_s"][:1]
+    sim = json.loads((built / "simulate/test/avatarbake.provenance.json").read_text())
+    assert box["frame_s"] == sim["info"]["frame_s"][:1]
 
 
 @pytest.mark.slow
