@@ -169,12 +169,17 @@ def choose_window(body_frames, frames: int, how: str = "motion") -> int:
 # (a quarter decade wide) beside a plateau where the cloth is inextensible and E no longer
 # matters, so half-decade steps can step over the basin and settle on the plateau.
 SCAN_DECADES = tuple(float(d) for d in np.arange(-1.5, 0.76, 0.25))
+# When the scan's best is at one of its ends, it is extended past that end by this many
+# members at the scan's step (one more batch), up to max_scan_extensions times, never beyond
+# MAX_SCAN_DECADES from the base E (1e6 Pa: 1e3 to 1e9 Pa).
+SCAN_EXTENSION = 4
+MAX_SCAN_DECADES = 3.0
 
 
 def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frames, fps, tracked,
                         base_material, dx: float, substeps: int, device: str = "cpu",
                         iterations: int = 30, fit_alpha: bool = True, progress=None,
-                        scan_decades=SCAN_DECADES, half_width: float = 0.25,
+                        scan_decades=SCAN_DECADES, half_width: float = 0.25, max_scan_extensions: int = 3,
                         initial_vertices=None, initial_velocities=None) -> GarmentFit:
     """Fit theta = (log10 E[, alpha]) so the simulated garment matches ``tracked`` (N, V, 3).
 
@@ -184,7 +189,8 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     body by the caller where needed); the residual is every later frame's positions, in metres.
 
     The sway of a garment makes the loss oscillate in E, so a batched coarse scan over
-    ``scan_decades`` (relative to the base E) picks the basin, then LM refines within
+    ``scan_decades`` (relative to the base E; extended past an end that holds the best member,
+    up to ``max_scan_extensions`` batches) picks the basin, then LM refines within
     +-half_width decades of it. Every simulation of the refinement uses one substep count, the
     one the stiffest allowed E needs: the explicit solver's result depends on dt, and letting dt
     follow E would put steps in the loss that finite differences read as slopes.
@@ -222,14 +228,33 @@ def fit_garment_physics(rest_vertices, faces, attachment, body_faces, body_frame
     alpha0 = [base_material.rest_shape_alpha] if fit_alpha else []
     scan_thetas = np.array([[log_e + d] + alpha0 for d in scan_decades])
     scan_costs = [_cost(r) for r in residuals(scan_thetas, substeps)]
-    start = scan_thetas[int(np.argmin(scan_costs))]
+    batches = 1
+    # A best member at an end of the scan is no bracket: the minimum may lie beyond it (a cloth
+    # much stiffer or softer than the base). Step on past that end, one batch at a time.
+    for _ in range(max_scan_extensions):
+        best = int(np.nanargmin(scan_costs)) if np.isfinite(scan_costs).any() else -1
+        if best not in (0, len(scan_thetas) - 1) or len(scan_thetas) < 2:
+            break
+        step = float(np.min(np.diff(np.sort(scan_thetas[:, 0]))))
+        direction = 1.0 if best == int(np.argmax(scan_thetas[:, 0])) else -1.0
+        edge = scan_thetas[best, 0]
+        more = np.array([[edge + direction * step * (k + 1)] + alpha0 for k in range(SCAN_EXTENSION)])
+        more = more[np.abs(more[:, 0] - log_e) <= MAX_SCAN_DECADES]
+        if not len(more):
+            break
+        scan_thetas = np.vstack([scan_thetas, more])
+        scan_costs = scan_costs + [_cost(r) for r in residuals(more, substeps)]
+        batches += 1
+        order = np.argsort(scan_thetas[:, 0])
+        scan_thetas, scan_costs = scan_thetas[order], [scan_costs[i] for i in order]
+    start = scan_thetas[int(np.nanargmin(scan_costs))]
     lower = [start[0] - half_width] + ([0.8] if fit_alpha else [])
     upper = [start[0] + half_width] + ([1.2] if fit_alpha else [])
     fixed_steps = max(int(substeps), elastic_substeps(rest_vertices, faces, materials([upper])[0], dx, fps))
     fit = levenberg_marquardt(lambda t: residuals(t, fixed_steps), start, [0.05] + ([0.005] if fit_alpha else []),
                               lower, upper, max_iterations=iterations, progress=progress)
     fit.evaluations += len(scan_thetas)
-    fit.batches += 1
+    fit.batches += batches
     names = ["log10_youngs_modulus"] + (["rest_shape_alpha"] if fit_alpha else [])
     return GarmentFit(materials([fit.theta])[0], fit, names, [log_e] + alpha0,
                       [(float(t[0]), float(c)) for t, c in zip(scan_thetas, scan_costs)], fixed_steps)

@@ -31,8 +31,9 @@ def sample_surface(vertices, faces, n: int = DEFAULT_SAMPLES, seed: int | np.ran
     return (1 - r1)[:, None] * a + (r1 * (1 - r2))[:, None] * b + (r1 * r2)[:, None] * c
 
 
-def _sq_dists(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    d, _ = cKDTree(dst).query(src, k=1, workers=1)
+def _sq_dists(src: np.ndarray, dst, workers: int = 1) -> np.ndarray:
+    tree = dst if isinstance(dst, cKDTree) else cKDTree(dst)
+    d, _ = tree.query(src, k=1, workers=workers)
     return d * d
 
 
@@ -44,9 +45,10 @@ def chamfer_fscore(pred_vertices, pred_faces, gt_vertices, gt_faces, n_samples: 
     return chamfer_fscore_points(p, g, threshold_d2)
 
 
-def chamfer_fscore_points(pred_points, gt_points, threshold_d2: float = FSCORE_D2_THRESHOLD) -> dict:
-    d_pg = _sq_dists(np.asarray(pred_points), np.asarray(gt_points))
-    d_gp = _sq_dists(np.asarray(gt_points), np.asarray(pred_points))
+def chamfer_fscore_points(pred_points, gt_points, threshold_d2: float = FSCORE_D2_THRESHOLD, workers: int = 1,
+                          gt_tree: cKDTree | None = None) -> dict:
+    d_pg = _sq_dists(np.asarray(pred_points), gt_tree if gt_tree is not None else np.asarray(gt_points), workers)
+    d_gp = _sq_dists(np.asarray(gt_points), np.asarray(pred_points), workers)
     precision = 100.0 * float(np.mean(d_pg <= threshold_d2))
     recall = 100.0 * float(np.mean(d_gp <= threshold_d2))
     f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
@@ -61,13 +63,49 @@ def fscore(pred_vertices, pred_faces, gt_vertices, gt_faces, n_samples: int = DE
     return chamfer_fscore(pred_vertices, pred_faces, gt_vertices, gt_faces, n_samples, seed)["fscore"]
 
 
+class SequenceScorer:
+    """CD x 1e3 and F-score of predicted (N, V, 3) sequences against one truth sequence.
+
+    The truth's samples and KD-trees are made once and kept for every prediction scored (an
+    oracle sweep scores a dozen against the same truth), and queries use every core. Frame i
+    samples the truth from seed (seed, i, 1) and a prediction from (seed, i, 0), so a
+    prediction's score does not depend on what was scored before it.
+    """
+
+    # truth samples kept at most (points over all frames): 100 frames of 100k samples, ~0.5 GB
+    # with their trees; longer sequences are sampled again for each prediction
+    MAX_KEPT_POINTS = 10_000_000
+
+    def __init__(self, gt_frames, gt_faces, n_samples: int = DEFAULT_SAMPLES, seed: int = 0, workers: int = -1):
+        self.gt_frames, self.gt_faces = gt_frames, gt_faces
+        self.n, self.seed, self.workers = int(n_samples), int(seed), workers
+        self._kept = {} if len(gt_frames) * self.n <= self.MAX_KEPT_POINTS else None
+
+    def _truth(self, i: int):
+        if self._kept is not None and i in self._kept:
+            return self._kept[i]
+        points = sample_surface(self.gt_frames[i], self.gt_faces, self.n, np.random.default_rng((self.seed, i, 1)))
+        truth = (points, cKDTree(points))
+        if self._kept is not None:
+            self._kept[i] = truth
+        return truth
+
+    def __call__(self, pred_frames, faces) -> dict:
+        if len(pred_frames) != len(self.gt_frames):
+            raise ValueError(f"{len(pred_frames)} predicted frames against {len(self.gt_frames)} of truth")
+        per = []
+        for i, pred in enumerate(pred_frames):
+            points, tree = self._truth(i)
+            p = sample_surface(pred, faces, self.n, np.random.default_rng((self.seed, i, 0)))
+            per.append(chamfer_fscore_points(p, points, workers=self.workers, gt_tree=tree))
+        cd = [m["cd_x1e3"] for m in per]
+        fs = [m["fscore"] for m in per]
+        return {"cd_x1e3": float(np.mean(cd)), "fscore": float(np.mean(fs)), "per_frame_cd_x1e3": cd, "per_frame_fscore": fs}
+
+
 def sequence_metrics(pred_frames, gt_frames, faces, gt_faces=None, n_samples: int = DEFAULT_SAMPLES, seed: int = 0) -> dict:
-    """Per-frame and mean CD x 1e3 / F-score over (N, V, 3) sequences."""
-    gt_faces = faces if gt_faces is None else gt_faces
-    per = [chamfer_fscore(p, faces, g, gt_faces, n_samples, seed + i) for i, (p, g) in enumerate(zip(pred_frames, gt_frames))]
-    cd = [m["cd_x1e3"] for m in per]
-    fs = [m["fscore"] for m in per]
-    return {"cd_x1e3": float(np.mean(cd)), "fscore": float(np.mean(fs)), "per_frame_cd_x1e3": cd, "per_frame_fscore": fs}
+    """Per-frame and mean CD x 1e3 / F-score over (N, V, 3) sequences (SequenceScorer, once)."""
+    return SequenceScorer(gt_frames, faces if gt_faces is None else gt_faces, n_samples, seed)(pred_frames, faces)
 
 
 # --------------------------------------------------------------------------- edge strain

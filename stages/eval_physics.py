@@ -33,7 +33,7 @@ class EvalPhysicsParams:
 @register
 class EvalPhysics(Stage):
     name = "eval_physics"
-    version = 6
+    version = 7
     Params = EvalPhysicsParams
     outputs = ("eval_physics.json",)
     description = "CD x 1e3 / F-score / edge strain on the test motion: fitted vs default vs isotropic vs an E sweep"
@@ -46,7 +46,7 @@ class EvalPhysics(Stage):
     def run(self, ctx):
         import numpy as np
 
-        from solver.metrics import edge_strain, free_edges, sequence_metrics
+        from solver.metrics import SequenceScorer, edge_strain, free_edges
         from solver.mpm import GarmentMaterial, simulate_garment
         from stages.ingest import load_ingested
         from stages.motion import attachment_of, garment_rest, load_motion, source_kind
@@ -79,8 +79,10 @@ class EvalPhysics(Stage):
                                     device=sim_params["device"], initial_vertices=motion.garment_start,
                                     initial_velocities=start_velocity, resolve_initial_penetration=True)
 
+        score = SequenceScorer(motion.tracked, faces, n_samples=p.samples, seed=p.seed)
+
         def scored(pred, success, material):
-            m = sequence_metrics(pred, motion.tracked, faces, n_samples=p.samples, seed=p.seed)
+            m = score(pred, faces)
             strain = edge_strain(pred, rest, edges)
             return {"youngs_modulus": material.youngs_modulus, "rest_shape_alpha": material.rest_shape_alpha,
                     "cd_x1e3": m["cd_x1e3"], "fscore": m["fscore"], "success": bool(success),

@@ -80,3 +80,23 @@ def test_the_training_window_goes_where_the_body_moves():
     assert choose_window(body, 6, "start") == 0
     assert window_motion(body[:6])["max_displacement_m"] == 0.0   # the clip's start carries no motion
     assert window_motion(body[12:18])["max_displacement_m"] == pytest.approx(0.10)
+
+
+@pytest.mark.slow
+def test_a_truth_beyond_the_scan_is_reached_by_extending_it():
+    """A cloth 100x softer than the base E: the scan's softest member is its best, so the scan
+    steps on past that end until the minimum is bracketed, and the fit recovers E."""
+    from solver.fit import SCAN_DECADES
+    from solver.mpm import GarmentMaterial, simulate_garment
+
+    rest, faces, att, bar_faces, take, fps = two_motion_take()
+    truth = GarmentMaterial(youngs_modulus=1.0e4, rest_shape_alpha=1.0)
+    assert truth.youngs_modulus < GarmentMaterial().youngs_modulus * 10 ** min(SCAN_DECADES)
+    tracked = simulate_garment(rest, faces, att, bar_faces, take, fps, [truth], dx=DX, substeps=SUBSTEPS,
+                               check_depth=False).positions[0].astype(np.float64)
+    train = slice(0, 10)
+    fit = fit_garment_physics(rest, faces, att, bar_faces, take[train], fps, tracked[train], GarmentMaterial(),
+                              dx=DX, substeps=SUBSTEPS, iterations=6, fit_alpha=False)
+    scanned = sorted(10 ** e for e, _ in fit.scan)
+    assert len(scanned) > len(SCAN_DECADES) and scanned[0] < truth.youngs_modulus
+    assert truth.youngs_modulus / 1.5 <= fit.material.youngs_modulus <= truth.youngs_modulus * 1.5, fit.material
