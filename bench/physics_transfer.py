@@ -294,8 +294,9 @@ def run_fit(args):
 
                 score_sweep(sweep_e)
                 best = min(run["oracle"], key=lambda r: r["cd_x1e3"])
-                fine_e = [best["youngs_modulus"] * 10.0 ** d for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)]
-                score_sweep(fine_e)
+                if args.refine:
+                    score_sweep([best["youngs_modulus"] * 10.0 ** d
+                                 for d in (-0.1, -0.075, -0.05, -0.025, 0.025, 0.05, 0.075, 0.1)])
                 run["oracle"].sort(key=lambda r: r["youngs_modulus"])
                 best = min(run["oracle"], key=lambda r: r["cd_x1e3"])
                 run["oracle_best"] = {"youngs_modulus": best["youngs_modulus"], "cd_x1e3": best["cd_x1e3"]}
@@ -339,6 +340,8 @@ def main():
                    help="runs in order: 'rest' or 'velocity' (the start state), '-motion' appended: the window where "
                         "the body moves most, else the clip's first frames; optionally @DX in metres")
     f.add_argument("--sweep", type=float, nargs="+", default=[0.1, 0.3, 1.0, 3.0, 10.0, 30.0])
+    f.add_argument("--no-refine", dest="refine", action="store_false",
+                   help="no finer sweep around the sweep's best E (CPU runs)")
     f.add_argument("--budget-s", type=float, default=480)
     f.add_argument("--prediction", default="")
     args = ap.parse_args()
