@@ -172,7 +172,7 @@ def read_rgba_premultiplied(path):
 @register
 class Render(Stage):
     name = "render"
-    version = 1
+    version = 2
     Params = RenderParams
     fan_out = "motion"
     outputs = (REPORT,)
@@ -260,10 +260,11 @@ class Render(Stage):
             "frames": [frame_start + i for i in frames], "cameras": [n for n, _ in views],
             "no_shadow": bool(do_ablation), "exr": p.exr, "video": video, "device": p.device,
             "gaussians": int(model.count), "width": int(cams[0].width), "height": int(cams[0].height),
-            "ms_per_frame_all_views": 1000 * float(np.mean(timings)) if timings else None,
             "renders_per_frame": renders,
-            "ms_per_render": 1000 * float(np.mean(timings)) / renders if timings else None,
             "png": "frames/<camera>/<frame:05d>.png",
         }
         (ctx.out / REPORT).write_text(json.dumps(report, indent=1))
-        ctx.record(device=p.device, frames=len(frames), views=len(views), ms_per_render=report["ms_per_render"])
+        # clock readings in the provenance file: the same inputs write the same render.json
+        ctx.record(device=p.device, frames=len(frames), views=len(views),
+                   ms_per_frame_all_views=1000 * float(np.mean(timings)) if timings else None,
+                   ms_per_render=1000 * float(np.mean(timings)) / renders if timings else None)

@@ -334,8 +334,9 @@ def collect_filmstrips(inputs: dict, out: Path) -> list[dict]:
             (out / dst).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, out / dst)
             images.append({"frame": f, "src": dst.as_posix()})
+        timing = (_read_json(folder / "avatarbake.provenance.json") or {}).get("info", {})
         strips.append({"motion": motion, "camera": cam, "images": images,
-                       "ms_per_render": _num(rep.get("ms_per_render")), "width": rep.get("width"),
+                       "ms_per_render": _num(timing.get("ms_per_render")), "width": rep.get("width"),
                        "height": rep.get("height"), "video": rep.get("video")})
     return strips
 

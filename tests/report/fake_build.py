@@ -98,9 +98,9 @@ def make_fake_build(root: Path, seed: int = 0, skip: tuple[str, ...] = ()) -> di
                 img[4:20, 3:13] = [40 * i + 60, 120, 200, 255]
                 _png(d / "frames" / cam / f"{f:05d}.png", img)
         (d / "render.json").write_text(json.dumps({"motion": "test", "frames": frames, "cameras": ["cam0", "turntable"],
-                                                   "no_shadow": True, "width": 16, "height": 24,
-                                                   "ms_per_render": r(5, 50), "video": None}))
-        _prov(d, "render[test]", r(2, 9), {"device": "cpu", "frames": n_frames}, {"device": "cpu"},
+                                                   "no_shadow": True, "width": 16, "height": 24, "video": None}))
+        _prov(d, "render[test]", r(2, 9), {"device": "cpu", "frames": n_frames, "ms_per_render": r(5, 50)},
+              {"device": "cpu"},
               motion={"name": "test", "source": "capture:test"}, created="2026-12-14T04:00:04+00:00")
         inputs["render[test]"] = d
     if want("eval_physics"):
