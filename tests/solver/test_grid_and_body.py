@@ -167,3 +167,24 @@ def test_a_frame_that_outgrows_its_grid_is_run_again_while_the_next_one_is_queue
     assert piped.timing["frame_retries"] == plain.timing["frame_retries"]
     np.testing.assert_array_equal(plain.positions, piped.positions)
     assert all(w == "" for w in piped.warnings[0])
+
+
+def test_a_grid_spacing_far_below_the_scene_is_refused_by_name():
+    """dx 0.1 mm around a 40 cm sheet: over 10^9 nodes. The solver refuses before allocating
+    anything, with the node count, the memory and the box; the pipeline reports it as a bad
+    setting (exit 2)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fitting"))
+    from sway_scene import sway_scene
+
+    import pytest
+
+    from pipeline.stage import is_input_error
+    from solver.mpm import GarmentMaterial, GridTooLarge, simulate_garment
+
+    rest, faces, att, bar_faces, body, fps = sway_scene(n=4, frames=2)
+    with pytest.raises(GridTooLarge, match=r"grid too large: .* nodes \(.* GB\) .* at dx 0.0001 m") as info:
+        simulate_garment(rest, faces, att, bar_faces, body, fps, [GarmentMaterial()], dx=1e-4, substeps=2)
+    assert is_input_error(info.value)
