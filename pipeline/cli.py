@@ -19,7 +19,8 @@ EPILOG = """\b
 Exit codes:
   0    success (or everything up to date)
   1    a stage failed (its name, cause and log are printed; finished upstream results are kept)
-  2    bad command line, project file or input (the message names the file and the problem)
+  2    bad command line, project file, input or setting, or an output edited by hand (the
+       message names the file and the problem; --debug shows the traceback)
   3    another build holds this project's lock
   130  interrupted (Ctrl-C); partial outputs are discarded
 """
@@ -32,8 +33,9 @@ class ProjectError(click.ClickException):
 
 
 class Console:
-    def __init__(self, verbosity: int):
+    def __init__(self, verbosity: int, debug: bool = False):
         self.verbosity = verbosity
+        self.debug = debug
 
     def say(self, message: str, level: int = 0, err: bool = True) -> None:
         if self.verbosity >= level:
@@ -98,9 +100,9 @@ class ClickReporter:
     def finished(self, outcome) -> None:
         if outcome.status == "failed":
             self._line(f"FAILED   {outcome.task} after {outcome.wall_s:.1f}s: {outcome.error}", -1)
-            if outcome.bad_input and outcome.log and self.console.verbosity < 2:
+            if outcome.bad_input and outcome.log and not self.console.debug:
                 self._line(f"         (a problem with the input or settings; the traceback is in {outcome.log}, "
-                           f"or run with -vv)", -1)
+                           f"or run with --debug)", -1)
             elif outcome.log:
                 tail = _tail(Path(outcome.log), 15)
                 if tail:
@@ -138,8 +140,10 @@ def _tail(path: Path, lines: int) -> str:
               help="Project file (or its folder).")
 @click.option("-v", "--verbose", count=True, help="More output (-vv for everything).")
 @click.option("-q", "--quiet", is_flag=True, help="Only errors and the final line.")
+@click.option("--debug", is_flag=True,
+              help="Show tracebacks: a failed stage's log tail also when its input or settings were at fault.")
 @click.pass_context
-def main(ctx: click.Context, project: Path, verbose: int, quiet: bool) -> None:
+def main(ctx: click.Context, project: Path, verbose: int, quiet: bool, debug: bool) -> None:
     """avatarbake: a make-style pipeline from a multi-view capture of a clothed person to USD
     assets and physically simulated garment bakes.
 
@@ -151,6 +155,7 @@ def main(ctx: click.Context, project: Path, verbose: int, quiet: bool) -> None:
     ctx.ensure_object(dict)
     ctx.obj["project"] = project
     ctx.obj["console"] = Console(-1 if quiet else verbose)
+    ctx.obj["console"].debug = debug
 
 
 def verbosity_options(fn):
