@@ -507,6 +507,54 @@ def verify(ctx):
     click.echo(f"ok: {summary}")
 
 
+@main.command("validate")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--as-consumer", is_flag=True,
+              help="Validate as an application without avatarbake's schema plugin sees the files (a DCC "
+                   "whose PXR_PLUGINPATH_NAME does not name schemas/): applied schemas it cannot see are errors.")
+@click.option("--shot-range", nargs=2, type=float, default=None, metavar="START END",
+              help="Time codes the time samples must cover (default: each layer's own start and end).")
+@click.pass_context
+def validate_usd(ctx, paths, as_consumer, shot_range):
+    """Validate USD files: every registered UsdValidation validator plus avatarbake's own checks
+    (skinning, extents, splats, time-sample coverage, NaN, applied but unregistered schemas).
+
+    Prints each issue with its prim; exits 1 when any file has an error (like usdchecker), 2
+    when a file cannot be opened."""
+    if as_consumer and os.environ.get("AVATARBAKE_SCHEMA_PLUGIN") != "off":
+        # USD builds its schema registry once a process: a fresh one without the plugin
+        import subprocess
+
+        env = dict(os.environ, AVATARBAKE_SCHEMA_PLUGIN="off")
+        argv = [sys.executable, "-m", "pipeline.cli", "validate", *map(str, paths)]
+        if shot_range:
+            argv += ["--shot-range", *map(str, shot_range)]
+        ctx.exit(subprocess.run(argv, env=env).returncode)
+    import usd_io
+
+    worst = 0
+    for path in paths:
+        if not path.is_file():
+            click.echo(f"{path}: no such file", err=True)
+            worst = max(worst, EXIT_USAGE)
+            continue
+        try:
+            issues = usd_io.validate(path, shot_range=tuple(shot_range) if shot_range else None)
+        except Exception as exc:  # noqa: BLE001 - USD's own errors for unreadable layers
+            click.echo(f"{path}: cannot be opened as USD: {exc}", err=True)
+            worst = max(worst, EXIT_USAGE)
+            continue
+        errors = [i for i in issues if i.is_error]
+        for issue in issues:
+            click.echo(f"{path}: {issue}")
+        click.echo(f"{path}: {'FAILED' if errors else 'ok'} ({len(errors)} error(s), {len(issues) - len(errors)} warning(s))"
+                   + (" as an application without the schema plugin sees it"
+                      if os.environ.get("AVATARBAKE_SCHEMA_PLUGIN") == "off" else ""))
+        if errors:
+            worst = max(worst, EXIT_STAGE_FAILED)
+    ctx.exit(worst)
+
+
 @main.command()
 @click.option("--format", "fmt", type=click.Choice(["dot", "mermaid"]), default="dot", show_default=True)
 @click.pass_context

@@ -1,11 +1,15 @@
 """Everything avatarbake reads from or writes to USD. Functions take and return numpy arrays.
 
 Importing this package registers the GarmentPhysicsAPI schema plugin (schemas/) before
-anything here touches USD's schema registry.
+anything here touches USD's schema registry, unless AVATARBAKE_SCHEMA_PLUGIN=off asks to see
+USD as an application without it does (`avatarbake validate --as-consumer`).
 """
+import os as _os
+
 from ._plugin import register_schema_plugin as _register_schema_plugin
 
-_register_schema_plugin()
+if _os.environ.get("AVATARBAKE_SCHEMA_PLUGIN", "on") != "off":
+    _register_schema_plugin()
 
 from ._plugin import GARMENT_PHYSICS_API, SchemaPluginError, require_garment_physics_schema  # noqa: E402
 from ._common import UsdInputError  # noqa: E402

@@ -277,6 +277,35 @@ def _check_finite(stage: Usd.Stage) -> list[ValidationIssue]:
     return issues
 
 
+def _check_applied_schemas(stage: Usd.Stage) -> list[ValidationIssue]:
+    """An API schema a prim's layers apply (apiSchemas metadata) that this process's schema
+    registry does not know: USD drops it from GetAppliedSchemas without a word, so an
+    application without our plugin sees a garment with no physics."""
+    from schemas import SCHEMAS_DIR
+
+    from ._plugin import GARMENT_PHYSICS_API
+
+    issues = []
+    for prim in _all_prims(stage):
+        authored = prim.GetMetadata("apiSchemas")
+        if not authored:
+            continue
+        applied = set(prim.GetAppliedSchemas())
+        for name in authored.ApplyOperations([]):
+            if name in applied or Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(name.split(":")[0]) is not None:
+                continue
+            if name == GARMENT_PHYSICS_API:
+                issues.append(ValidationIssue(ERROR, "avatarbake:SchemaRegistered",
+                                              f"{name} is applied but not registered in this USD: its values are "
+                                              f"invisible to schema queries. Set PXR_PLUGINPATH_NAME={SCHEMAS_DIR} "
+                                              f"(the plugin's plugInfo.json) in the application's environment",
+                                              (str(prim.GetPath()),)))
+            else:
+                issues.append(ValidationIssue(WARNING, "avatarbake:SchemaRegistered",
+                                              f"API schema {name} is applied but not registered", (str(prim.GetPath()),)))
+    return issues
+
+
 def validate(stage_or_path, *, shot_range: tuple[float, float] | None = None) -> list[ValidationIssue]:
     """All issues (errors and warnings) of a layer, opened as a stage with what it composes.
 
@@ -291,6 +320,7 @@ def validate(stage_or_path, *, shot_range: tuple[float, float] | None = None) ->
         + _check_splats(stage)
         + _check_time_coverage(stage, shot_range)
         + _check_finite(stage)
+        + _check_applied_schemas(stage)
     )
 
 

@@ -114,3 +114,47 @@ def test_assert_valid_raises_with_every_error(tmp_path):
         assert len(failure.errors) >= 4 and "avatarbake:extent" in str(failure)
     else:
         raise AssertionError("assert_valid accepted a broken layer")
+
+
+def _physics_layer(path):
+    usd_io.write_physics_overlay(path, physics={"youngsModulus": 2.0e6}, fps=25.0, provenance={"test": True},
+                                 body_friction=0.5)
+    return path
+
+
+def _validate_cli(*args, plugin_path=None):
+    """`avatarbake validate` in a fresh process, PXR_PLUGINPATH_NAME set only when given."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
+    if plugin_path is not None:
+        env["PXR_PLUGINPATH_NAME"] = str(plugin_path)
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", "validate", *map(str, args)],
+                          capture_output=True, text=True, timeout=120, env=env)
+
+
+def test_an_applied_schema_the_application_cannot_see_is_an_error_naming_the_plugin(tmp_path):
+    """What a DCC without our plugin gets: GarmentPhysicsAPI vanishes from GetAppliedSchemas."""
+    from schemas import SCHEMAS_DIR
+
+    layer = _physics_layer(tmp_path / "physics.usda")
+    assert _validate_cli(layer).returncode == 0
+    proc = _validate_cli("--as-consumer", layer)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "GarmentPhysicsAPI is applied but not registered" in proc.stdout
+    assert f"PXR_PLUGINPATH_NAME={SCHEMAS_DIR}" in proc.stdout and "/Avatar/Garment" in proc.stdout
+    with_plugin = _validate_cli("--as-consumer", layer, plugin_path=SCHEMAS_DIR)
+    assert with_plugin.returncode == 0, with_plugin.stdout
+
+
+def test_validate_exits_like_usdchecker(tmp_path):
+    stage = conventional_stage(tmp_path / "nan.usda")
+    triangle(stage).GetPointsAttr().Set([(0, 0, 0), (float("nan"), 0, 0), (0, 1, 0)])
+    stage.Save()
+    proc = _validate_cli(tmp_path / "nan.usda")
+    assert proc.returncode == 1 and "NaN" in proc.stdout and "FAILED" in proc.stdout
+    assert _validate_cli(tmp_path / "missing.usda").returncode == 2
+    (tmp_path / "junk.usda").write_text("not usd at all\n")
+    assert _validate_cli(tmp_path / "junk.usda").returncode == 2
