@@ -67,7 +67,19 @@ class ClickReporter:
                                          file=sys.stderr, show_eta=False,
                                          item_show_func=lambda _: self.current)
             self.bar.__enter__()
-        self._last_line = {}
+        self._last_line: dict[str, float] = {}
+        self._started: dict[str, float] = {}
+        self._state: dict[str, tuple[int, int, str]] = {}
+
+    def _status(self, task: str) -> str:
+        """'fit_physics 40% it 4/10, 1m12s left (running 48s)' from the task's last progress."""
+        elapsed = time.monotonic() - self._started.get(task, time.monotonic())
+        if task not in self._state:
+            return f"{task} running {_duration(elapsed)}"
+        done, total, label = self._state[task]
+        fraction = done / total if total else 1.0
+        eta = f", {_duration(elapsed * (1 - fraction) / fraction)} left" if 0 < fraction < 1 else ""
+        return f"{task} {100 * fraction:3.0f}% {label}{eta} (running {_duration(elapsed)})".replace("  ", " ")
 
     def _line(self, text: str, level: int = 0) -> None:
         if self.bar is not None:
@@ -85,17 +97,27 @@ class ClickReporter:
     def started(self, task: str, reason: str) -> None:
         self._line(f"run      {task}  ({reason})")
         self.current = task
+        self._started[task] = self._last_line[task] = time.monotonic()
 
     def progress(self, task: str, done: int, total: int, label: str) -> None:
-        pct = 100.0 * done / total if total else 100.0
-        self.current = f"{task} {pct:3.0f}% {label}".strip()
+        self._state[task] = (done, total, label)
+        self.current = self._status(task)
         if self.bar is not None:
             self.bar.render_progress()
-        else:
-            now = time.monotonic()
-            if now - self._last_line.get(task, 0.0) > 10.0 or done >= total:
+
+    def tick(self, running: list[str]) -> None:
+        """Without a terminal (a farm's log, CI): a line per running task at least every
+        HEARTBEAT_S, with its percent, what it is doing and the time left."""
+        if self.bar is not None:
+            for task in running[-1:]:
+                self.current = self._status(task)
+            self.bar.render_progress()
+            return
+        now = time.monotonic()
+        for task in running:
+            if now - self._last_line.get(task, now) >= HEARTBEAT_S:
                 self._last_line[task] = now
-                self.console.say(f"         {task}: {done}/{total} {label}", 1)
+                self.console.say(f"         {self._status(task)}", 0)
 
     def finished(self, outcome) -> None:
         if outcome.status == "failed":
@@ -124,6 +146,14 @@ class ClickReporter:
         if self.bar is not None:
             self.bar.__exit__(None, None, None)
             self.bar = None
+
+
+HEARTBEAT_S = 10.0
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 60}m{seconds % 60:02d}s" if seconds >= 60 else f"{seconds}s"
 
 
 def _tail(path: Path, lines: int) -> str:

@@ -78,6 +78,8 @@ class Reporter:
     def progress(self, task: str, done: int, total: int, label: str) -> None: ...
     def finished(self, outcome: TaskOutcome) -> None: ...
     def waiting_for_lock(self, holder: str) -> None: ...
+    def tick(self, running: list[str]) -> None:
+        """Called about twice a second while tasks run (a reporter may print a heartbeat)."""
 
 
 class Engine:
@@ -265,6 +267,7 @@ class Engine:
                     if waiting and not progressed:
                         raise RuntimeError(f"scheduler stalled on {sorted(waiting)}")
                     continue
+                self.reporter.tick(list(running))
                 for event in self.executor.poll(timeout=0.5):
                     kind, name = event[0], event[1]
                     if kind == "progress":

@@ -5,7 +5,8 @@ Publishes
 * `gaussians.usdc` — /Avatar/Gaussians/Body and /Avatar/Gaussians/Garment with binding
   primvars, positions at the first training frame's pose, colours unshaded (the shading is
   per pose; `render` recomputes it);
-* `gaussians.ply` — body and garment merged into one 3DGS .ply (body first), same pose;
+* `gaussians_body.ply`, `gaussians_garment.ply` — one 3DGS .ply per splat prim (the USD's
+  /Avatar/Gaussians/Body and /Avatar/Gaussians/Garment), same pose;
 * `appearance.npz` — the raw bound parameters (face ids into the combined mesh = body faces then
   garment faces), per-camera colour correction and the shadow MLP weights; keys without prefix
   are the main model, keys prefixed `noshadow_` the ablation model trained without shading
@@ -91,9 +92,9 @@ def splat_sets(model, vertices, faces, num_body_faces, device="cpu"):
 @register
 class FitAppearance(Stage):
     name = "fit_appearance"
-    version = 2
+    version = 3
     Params = FitAppearanceParams
-    outputs = ("gaussians.usdc", "gaussians.ply", ARRAYS, REPORT)
+    outputs = ("gaussians.usdc", ARRAYS, REPORT)   # and gaussians_<part>.ply for each part with Gaussians
     description = "mesh-bound Gaussians fitted to the training images (+ no-shadow ablation)"
 
     @classmethod
@@ -176,13 +177,9 @@ class FitAppearance(Stage):
         sets = splat_sets(model, verts[0], faces, nbf, p.device)
         usd_io.write_gaussians(ctx.out / "gaussians.usdc", fps=cap.fps, provenance=ctx.provenance,
                                body=sets.get("body"), garment=sets.get("garment"))
-        merged = [s for s in (sets.get("body"), sets.get("garment")) if s is not None]
-        usd_io.write_gaussians_ply(ctx.out / "gaussians.ply", usd_io.GaussianSplats(
-            positions=np.concatenate([s.positions for s in merged]),
-            orientations=np.concatenate([s.orientations for s in merged]),
-            scales=np.concatenate([np.asarray(s.scales) for s in merged]),
-            opacities=np.concatenate([np.asarray(s.opacities) for s in merged]),
-            sh_coefficients=np.concatenate([s.sh_coefficients for s in merged])))
+        for part in ("body", "garment"):
+            if sets.get(part) is not None:
+                usd_io.write_gaussians_ply(ctx.out / f"gaussians_{part}.ply", sets[part])
         (ctx.out / REPORT).write_text(json.dumps(report, indent=1))
         ctx.record(device=p.device, gaussians=report["gaussians"], train_wall_s=round(wall_all, 2),
                    train_wall_s_each={k: round(v, 2) for k, v in wall.items()},

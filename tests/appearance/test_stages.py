@@ -69,8 +69,13 @@ def test_fit_appearance_outputs(project):
     splats = usd_io.read_gaussians(fit / "gaussians.usdc")
     got = {k: v.count for k, v in (splats.items() if isinstance(splats, dict) else vars(splats).items()) if v is not None}
     assert got["body"] == report["model"]["gaussians_body"] and got["garment"] == report["model"]["gaussians_garment"]
-    ply = usd_io.read_gaussians_ply(fit / "gaussians.ply")
-    assert ply.count == report["gaussians"]
+    # one .ply per splat prim, each the same splats as its USD prim
+    for part in ("body", "garment"):
+        ply = usd_io.read_gaussians_ply(fit / f"gaussians_{part}.ply")
+        assert ply.count == report["model"][f"gaussians_{part}"]
+        np.testing.assert_allclose(ply.positions, getattr(splats, part).positions if not isinstance(splats, dict)
+                                   else splats[part].positions, rtol=0, atol=1e-6)
+    assert not (fit / "gaussians.ply").exists()
     with np.load(fit / "appearance.npz") as a:
         assert "shadow_W1" in a.files and "noshadow_g_face_ids" in a.files
         assert not bool(a["noshadow_has_shadow"])

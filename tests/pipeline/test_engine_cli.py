@@ -340,3 +340,14 @@ def test_help_explains(abproject):
     assert "Exit codes" in top and "build" in top and "graph" in top
     build = abproject.cli("build", "--help").stdout
     assert "--dry-run" in build and "--force" in build and "-j, --jobs" in build
+
+
+@pytest.mark.slow
+def test_a_long_stage_reports_progress_without_a_terminal(abproject):
+    """A farm log or CI has no TTY: a running stage still gets a line at least every 10 s,
+    with its percent, what it is doing and the time left."""
+    abproject.write("[slow]\nseconds = 12.0\n")
+    proc = abproject.cli("build", "slow")
+    beats = [l for l in proc.stderr.splitlines() if l.strip().startswith("slow ") and "% sleeping" in l]
+    assert beats, proc.stderr
+    assert all(" left (running " in l for l in beats), beats
