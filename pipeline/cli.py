@@ -537,6 +537,91 @@ def verify(ctx):
     click.echo(f"ok: {summary}")
 
 
+@main.command()
+@verbosity_options
+@click.argument("motions", nargs=-1)
+@click.option("--out", "dest", required=True, type=click.Path(path_type=Path),
+              help="The folder to write (it is replaced only with --force).")
+@click.option("--usdz", is_flag=True, help="Also pack the asset and each shot into a .usdz inside the folder.")
+@click.option("--force", is_flag=True, help="Replace the folder if it exists.")
+@click.pass_context
+def package(ctx, motions, dest, usdz, force):
+    """Write a self-contained hand-off folder: asset.usda and the shots of MOTIONS (default: every
+    [[motion]]), with every layer, clip and asset they compose copied inside it, every path
+    relative, and the GarmentPhysicsAPI schema plugin in plugin/. It opens after being moved
+    anywhere; in a DCC, put its plugin/ folder on PXR_PLUGINPATH_NAME. Builds nothing: the
+    asset and shots must be up to date (avatarbake build)."""
+    from pipeline.config import ConfigError
+    from pipeline.engine import Engine
+
+    project = _load(ctx)
+    names = [m["name"] for m in project.motions]
+    unknown = [m for m in motions if m not in names]
+    if unknown:
+        raise ProjectError(f"{project.file}: no [[motion]] named {', '.join(unknown)} (motions: {', '.join(names)})")
+    chosen = list(motions) or names
+    targets = ["asset"] + [f"bake[{m}]" for m in chosen]
+    try:
+        plan = Engine(project).dry_run(targets)
+    except ConfigError as exc:
+        raise ProjectError(str(exc)) from None
+    stale = [name for name in targets if plan[name].action != "skip"]
+    if stale:
+        raise ProjectError(f"{', '.join(stale)} not up to date ({plan[stale[0]].reason}): run "
+                           f"avatarbake -p {project.file} build {' '.join(stale)} first")
+    dest = dest.resolve()
+    if dest == project.out or dest.is_relative_to(project.out) or project.out.is_relative_to(dest):
+        raise ProjectError(f"--out {dest} overlaps the build folder {project.out}: choose a folder apart from it")
+    if dest.exists() and not force:
+        raise ProjectError(f"--out {dest} exists: pass --force to replace it")
+    entries = [project.out / "asset" / "asset.usda"] + [project.out / "bake" / m / "shot.usda" for m in chosen]
+    _write_package(ctx.obj["console"], project, entries, dest, usdz)
+
+
+def _write_package(console, project, entries, dest: Path, usdz: bool) -> None:
+    """Package into a temporary sibling, validate it, then swap it into place."""
+    import secrets
+
+    import usd_io
+    from usd_io.package import PLUGIN_FOLDER, outside_paths, package_layers
+
+    tmp = dest.parent / f".{dest.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        copied = package_layers(entries, project.out, tmp)
+        packaged = [tmp / e.relative_to(project.out) for e in entries]
+        if usdz:
+            from pxr import Sdf, UsdUtils
+
+            for entry in packaged:
+                target = tmp / f"{entry.parent.name if entry.stem == 'shot' else entry.stem}.usdz"
+                if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(entry)), str(target)):
+                    raise ProjectError(f"{entry}: USD could not write {target.name}")
+        problems = []
+        for entry in packaged:
+            problems += [f"{entry.relative_to(tmp)}: {e}" for e in usd_io.validation_errors(entry)]
+            problems += [f"{entry.relative_to(tmp)}: depends on {p}, outside the package" for p in outside_paths(entry, tmp)]
+        if problems:
+            raise ProjectError("the package does not validate:\n  " + "\n  ".join(problems[:20]))
+        (tmp / "README.txt").write_text(
+            f"avatarbake package of {project.name}\n\n"
+            f"Entry points: {', '.join(str(p.relative_to(tmp)) for p in packaged)}\n"
+            f"Every path inside is relative: move or copy the folder as a whole.\n"
+            f"Schema plugin (GarmentPhysicsAPI): add this folder's {PLUGIN_FOLDER}/ to PXR_PLUGINPATH_NAME.\n")
+        if dest.exists():
+            aside = dest.parent / f".{dest.name}.old-{secrets.token_hex(4)}"
+            os.rename(dest, aside)
+            os.rename(tmp, dest)
+            shutil.rmtree(aside)
+        else:
+            os.rename(tmp, dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    console.say(f"packaged {len(copied)} files into {dest}: {', '.join(str(e.relative_to(project.out)) for e in entries)}"
+                f"{' (+ .usdz)' if usdz else ''}", -1, err=False)
+
+
 @main.command("validate")
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--as-consumer", is_flag=True,

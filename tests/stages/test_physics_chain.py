@@ -1,5 +1,7 @@
 """The physics half of the pipeline end to end through the CLI on a tiny capture."""
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -105,3 +107,45 @@ def test_a_physics_only_capture_builds_the_physics_and_refuses_appearance_by_nam
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2          # a capture that cannot serve the stage: bad input
     assert "physics-only" in proc.stdout + proc.stderr and "fit_appearance" in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_a_package_moves_anywhere_and_keeps_every_layer_and_the_overrides(built, tmp_path):
+    """`avatarbake package`: asset + shot with all they compose, the project's overrides layer
+    (outside the build folder) included; moved elsewhere it opens with the same garment points."""
+    import shutil
+
+    import numpy as np
+    from pxr import Sdf, Usd
+
+    import usd_io
+    from usd_io import layout
+    from usd_io.package import outside_paths
+
+    overrides = built / "overrides" / "asset.usda"
+    overrides.parent.mkdir(exist_ok=True)
+    layer = Sdf.Layer.CreateNew(str(overrides))
+    garment = Sdf.CreatePrimInLayer(layer, layout.GARMENT)
+    garment.specifier = Sdf.SpecifierOver
+    Sdf.AttributeSpec(garment, "garmentPhysics:density", Sdf.ValueTypeNames.Float).default = 123.0
+    layer.Save()
+    cli(built, "build", "bake")                       # the asset now sublayers the overrides
+    cli(built, "package", "test", "--out", str(tmp_path / "pkg"), "--usdz")
+    moved = tmp_path / "elsewhere" / "handoff"
+    moved.parent.mkdir()
+    shutil.move(tmp_path / "pkg", moved)
+    shutil.rmtree(built / "overrides")               # the package must not need the original
+    shot = moved / "bake" / "test" / "shot.usda"
+    assert outside_paths(shot, moved) == []
+    assert (moved / "external" / "overrides" / "asset.usda").is_file() and (moved / "test.usdz").is_file()
+    assert usd_io.validation_errors(shot) == []
+    original = usd_io.read_baked_garment(built / "out" / "bake" / "test" / "shot.usda")
+    copy = usd_io.read_baked_garment(shot)
+    assert len(copy.time_codes) == len(original.time_codes) >= 4
+    np.testing.assert_array_equal(copy.points, original.points)
+    stage = Usd.Stage.Open(str(shot))
+    assert stage.GetPrimAtPath(layout.GARMENT).GetAttribute("garmentPhysics:density").Get() == pytest.approx(123.0)
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "validate", "--as-consumer", str(shot)],
+                          capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ, PXR_PLUGINPATH_NAME=str(moved / "plugin")))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
