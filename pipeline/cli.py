@@ -622,6 +622,27 @@ def _write_package(console, project, entries, dest: Path, usdz: bool) -> None:
                 f"{' (+ .usdz)' if usdz else ''}", -1, err=False)
 
 
+@main.command("blender-import")
+@click.argument("shot", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--blend", required=True, type=click.Path(dir_okay=False, path_type=Path), help="The .blend to write.")
+@click.option("--blender-python", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Python with bpy 4.5 (default: $AVATARBAKE_BLENDER_PYTHON, else .venv-blender/bin/python).")
+def blender_import_command(shot, blend, blender_python):
+    """Import SHOT (a shot.usda or asset.usda) into a new .blend with what Blender's USD importer
+    drops: the stage's fps and frame range, a point cloud per Gaussian splat prim (position,
+    scale, rotation, opacity, colour attributes) and the garment's GarmentPhysicsAPI values as
+    custom properties of its object."""
+    from usd_io.dcc import BlenderImportError, blender_import
+
+    try:
+        report = blender_import(shot, blend, blender_python)
+    except BlenderImportError as exc:
+        raise ProjectError(str(exc)) from None
+    splats = ", ".join(f"{part} {info['points']} points" for part, info in report["splats"].items()) or "no splats"
+    click.echo(f"wrote {report['blend']}: {report['fps']:g} fps, frames {report['frame_start']}-{report['frame_end']}, "
+               f"{splats}, {len(report['garment_properties'] or {})} physics properties on the garment")
+
+
 @main.command("validate")
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--as-consumer", is_flag=True,

@@ -294,3 +294,43 @@ def test_blender_reads_value_clips_like_the_single_file(blender):
     for prim in (GARMENT_PRIM, BODY_PRIM):
         np.testing.assert_array_equal(clipped["points"][prim], single["points"][prim])
     np.testing.assert_array_equal(clipped["velocity"][GARMENT_PRIM], single["velocity"][GARMENT_PRIM])
+
+
+def test_blender_import_keeps_fps_range_splats_and_physics(dcc_files, tmp_path):
+    """`avatarbake blender-import`: the .blend plays at the stage's fps over its range, holds a
+    point cloud per splat prim with its attributes, and the physics as garment properties."""
+    import sys
+
+    if not BLENDER_PYTHON.exists():
+        pytest.skip(f"Blender venv absent: no {BLENDER_PYTHON}")
+    shot, blend = dcc_files["shot"], tmp_path / "shot.blend"
+    env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
+    made = subprocess.run([sys.executable, "-m", "pipeline.cli", "blender-import", str(shot), "--blend", str(blend),
+                           "--blender-python", str(BLENDER_PYTHON)], capture_output=True, text=True, timeout=300,
+                          env=env, cwd=REPO)
+    assert made.returncode == 0, made.stdout + made.stderr
+    frames = [1001, 1002, 1004, 1006, 1008]
+    dump = tmp_path / "dump"
+    clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "PXR_PLUGINPATH_NAME")}
+    read = subprocess.run([str(BLENDER_PYTHON), str(SCRIPT.parent / "blend_dump.py"), "--blend", str(blend),
+                           "--out", str(dump), "--frames", ",".join(map(str, frames))],
+                          capture_output=True, text=True, timeout=300, env=clean)
+    assert read.returncode == 0, read.stdout + read.stderr
+    report = json.loads((dump / "report.json").read_text())
+    assert report["fps"] == pytest.approx(FPS)
+    assert (report["frame_start"], report["frame_end"]) == (SHOT_START, SHOT_START + SHOT_FRAMES - 1)
+    garment = np.load(dump / "garment.npy") @ Z_UP_FROM_Y_UP          # Blender world -> USD
+    expected = dcc_files["garment_points"][[f - SHOT_START for f in frames]]
+    np.testing.assert_allclose(garment, expected, atol=TOLERANCE)
+    splats = usd_io.read_gaussians(shot, Usd.TimeCode(SHOT_START))
+    for part, name in (("body", "BodySplats"), ("garment", "GarmentSplats")):
+        cloud = report["clouds"][name]
+        assert cloud["points"] == len(splats[part].positions) and cloud["parent"] == "Gaussians"
+        assert {"position", "scale", "rotation", "opacity", "color"} <= set(cloud["attributes"])
+        np.testing.assert_allclose(np.load(dump / f"{name}.position.npy"), splats[part].positions, atol=1e-6)
+        np.testing.assert_allclose(np.load(dump / f"{name}.scale.npy"), splats[part].scales, rtol=1e-6)
+        np.testing.assert_allclose(np.load(dump / f"{name}.opacity.npy"), splats[part].opacities, atol=1e-6)
+        np.testing.assert_allclose(np.abs(np.sum(np.load(dump / f"{name}.rotation.npy") * splats[part].orientations, 1)),
+                                   1.0, atol=1e-5)     # the same unit quaternion (w, x, y, z), up to sign
+    physics = usd_io.read_garment_physics(shot)
+    assert report["garment_properties"] == pytest.approx({f"garmentPhysics:{k}": v for k, v in physics.items()})
