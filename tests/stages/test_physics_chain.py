@@ -139,6 +139,9 @@ def test_a_package_moves_anywhere_and_keeps_every_layer_and_the_overrides(built,
     assert outside_paths(shot, moved) == []
     assert (moved / "external" / "overrides" / "asset.usda").is_file() and (moved / "test.usdz").is_file()
     assert usd_io.validation_errors(shot) == []
+    assert usd_io.validation_errors(moved / "test.usdz") == []
+    np.testing.assert_array_equal(usd_io.read_baked_garment(moved / "test.usdz").points,
+                                  usd_io.read_baked_garment(shot).points)
     original = usd_io.read_baked_garment(built / "out" / "bake" / "test" / "shot.usda")
     copy = usd_io.read_baked_garment(shot)
     assert len(copy.time_codes) == len(original.time_codes) >= 4
