@@ -77,7 +77,7 @@ def main(argv: list[str]) -> int:
     for part, name in SPLAT_OBJECTS.items():
         path = sidecar / f"splats_{part}.npz"
         if path.exists():
-            with np.load(path) as data:
+            with np.load(path, allow_pickle=False) as data:
                 cloud = point_cloud(name, {k: data[k] for k in data.files}, parent)
             clouds[part] = {"object": cloud.name, "type": cloud.type, "points": len(cloud.data.points),
                             "attributes": sorted(a.name for a in cloud.data.attributes if not a.name.startswith("."))}
