@@ -7,7 +7,7 @@ DEMO      := examples/demo/avatarbake.toml
 JOBS      ?= 2
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup blender-venv chromium test-extras demo test test-fast bench bench-gpu clean capture help
+.PHONY: setup blender-venv chromium test-extras demo test test-fast bench bench-gpu clean capture capture-production help
 
 help:
 	@echo "make setup   - create .venv and install avatarbake (editable) with its extras"
@@ -15,6 +15,7 @@ help:
 	@echo "make test    - the whole test suite (what CI runs)"
 	@echo "make bench   - benchmarks, JSON under bench/results/"
 	@echo "make capture - regenerate the bundled demo capture from its seed"
+	@echo "make capture-production - the same scene at 512 px, 64 samples (~1.5 h on 2 cores)"
 	@echo "make clean   - remove build outputs (out/) and caches"
 
 # The stamp depends on pyproject.toml, so editing dependencies re-installs; otherwise no-op.
@@ -75,6 +76,13 @@ bench-gpu:
 	BENCH_RESULTS=$(BENCH_RESULTS) PYTHONPATH=.:$$PYTHONPATH python3 bench/bench_appearance.py --device cuda:0 --ablation
 	PYTHONPATH=.:$$PYTHONPATH python3 bench/bench_stress.py --device cuda:0 --scale full --out $(BENCH_RESULTS)
 	python3 bench/perf_table.py
+
+# The production capture: the demo's scene at 512 px, 64 samples. About 1.5 h on 2 cores: the
+# Newton truth (~53 min, as for the demo capture) and 640 Cycles images at ~3.2 s each
+# (bench/render_timing.py). Lands in out/capture-production/synth/capture.
+capture-production: setup blender-venv
+	$(BIN)/avatarbake -p examples/capture-production build synth
+	$(BIN)/avatarbake check-capture out/capture-production/synth/capture
 
 capture: setup blender-venv
 	$(BIN)/avatarbake -p examples/synth build synth
