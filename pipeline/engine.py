@@ -125,8 +125,10 @@ class Engine:
                 continue
             _missing, changed = changed_outputs(task.publish, manifest, self.stat_cache)
             recorded = set(manifest.get("outputs", {})) | {PROVENANCE}
+            # an operating system's or editor's droppings (.DS_Store, file~) are not edits
             added = sorted(p.relative_to(task.publish).as_posix() for p in task.publish.rglob("*")
-                           if (p.is_file() or p.is_symlink()) and p.relative_to(task.publish).as_posix() not in recorded)
+                           if (p.is_file() or p.is_symlink()) and p.relative_to(task.publish).as_posix() not in recorded
+                           and not p.name.startswith(".") and not p.name.endswith("~"))
             files = [task.publish / rel for rel in changed + added]
             if files:
                 edited[name] = files

@@ -133,6 +133,7 @@ def test_discard_edits_sets_the_edit_aside_and_restores(abproject):
     abproject.cli("build")
     (abproject.out / "double" / "value.json").write_text('{"value": 999}')
     (abproject.out / "negate" / "notes.txt").write_text("mine\n")    # an added file is an edit too
+    (abproject.out / "half" / ".DS_Store").write_bytes(b"\0")          # a file browser's is not
     assert abproject.cli("build", check=False).returncode == 2
     abproject.cli("build", "--discard-edits")
     assert abproject.ran() == set()                           # restored from the cache, no cascade
