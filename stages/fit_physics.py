@@ -110,12 +110,13 @@ class FitPhysics(Stage):
                                     initial_vertices=start, initial_velocities=start_velocity,
                                     resolve_initial_penetration=True)
 
+        ctx.progress(0, p.iterations, "scanning E (one batch, more where the best is at an end)")
         try:
             result = fit_garment_physics(
                 *args, tracked, base, dx=p.dx, substeps=p.substeps, device=p.device,
                 iterations=p.iterations, fit_alpha=p.fit_alpha, initial_vertices=start,
                 initial_velocities=start_velocity,
-                progress=lambda i, n, c: ctx.progress(i, n, f"rms {math.sqrt(2 * c) * 1000:.2f} mm"))
+                progress=lambda i, n, c: ctx.progress(i, n, f"LM iteration {i}/{n}, rms {math.sqrt(2 * c) * 1000:.2f} mm"))
         except FloatingPointError as exc:
             raise StageError(f"physics fit: {exc}") from None
         fit, fitted, theta0 = result.fit, result.material, result.initial_theta
