@@ -251,6 +251,15 @@ def executor_options(fn):
                         help="Parallel stages (local) or local Dask workers.")(fn)
 
 
+def _chosen_motions(project, motions) -> list[str]:
+    """The [[motion]] names asked for (all of them when none is), refusing unknown ones."""
+    names = [m["name"] for m in project.motions]
+    unknown = [m for m in motions if m not in names]
+    if unknown:
+        raise ProjectError(f"{project.file}: no [[motion]] named {', '.join(unknown)} (motions: {', '.join(names)})")
+    return list(motions) or names
+
+
 @main.command("bake-batch")
 @verbosity_options
 @click.argument("motions", nargs=-1)
@@ -263,11 +272,7 @@ def bake_batch(ctx, motions, jobs, executor, scheduler, scheduler_file):
     project file later build on their own: the ones already baked are up to date.
     """
     project = _load(ctx)
-    names = [m["name"] for m in project.motions]
-    unknown = [m for m in motions if m not in names]
-    if unknown:
-        raise ProjectError(f"{project.file}: no [[motion]] named {', '.join(unknown)} (motions: {', '.join(names)})")
-    chosen = list(motions) or names
+    chosen = _chosen_motions(project, motions)
     targets = [f"bake[{m}]" for m in chosen]
     if "render" in project.stages:
         targets += [f"render[{m}]" for m in chosen]
@@ -555,11 +560,7 @@ def package(ctx, motions, dest, usdz, force):
     from pipeline.engine import Engine
 
     project = _load(ctx)
-    names = [m["name"] for m in project.motions]
-    unknown = [m for m in motions if m not in names]
-    if unknown:
-        raise ProjectError(f"{project.file}: no [[motion]] named {', '.join(unknown)} (motions: {', '.join(names)})")
-    chosen = list(motions) or names
+    chosen = _chosen_motions(project, motions)
     targets = ["asset"] + [f"bake[{m}]" for m in chosen]
     try:
         plan = Engine(project).dry_run(targets)
