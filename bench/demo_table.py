@@ -102,8 +102,8 @@ def accuracy_table(out: Path, results: Path) -> str:
         f"| {best.get('cd_x1e3', float('nan')):.3f} ({best.get('youngs_modulus', float('nan')):.3g}) | `out/demo` |")
     for name, run in production_runs(results):
         t = run["test"]
-        # the committed capture was 30x10 until it was regenerated at 120x40 (the first GPU round's
-        # "demo" run, ffff1dd); every generated case is 120x40
+        # the "demo" runs of ffff1dd measured the committed capture of that revision, a 30x10 VBD
+        # truth (docs/physics-transfer.md); every other case is a 120x40 one
         old_capture = run["case"] == "demo" and run["git_rev"] == "ffff1dd"
         settings = run.get("truth_settings") or ({"substeps": 30, "iterations": 10} if old_capture
                                                  else {"substeps": 120, "iterations": 40})

@@ -184,8 +184,7 @@ def main(ctx: click.Context, project: Path, verbose: int, quiet: bool, debug: bo
     """
     ctx.ensure_object(dict)
     ctx.obj["project"] = project
-    ctx.obj["console"] = Console(-1 if quiet else verbose)
-    ctx.obj["console"].debug = debug
+    ctx.obj["console"] = Console(-1 if quiet else verbose, debug=debug)
 
 
 def verbosity_options(fn):
@@ -576,51 +575,17 @@ def package(ctx, motions, dest, usdz, force):
     if dest.exists() and not force:
         raise ProjectError(f"--out {dest} exists: pass --force to replace it")
     entries = [project.out / "asset" / "asset.usda"] + [project.out / "bake" / m / "shot.usda" for m in chosen]
-    _write_package(ctx.obj["console"], project, entries, dest, usdz)
+    from usd_io.package import PackageError, write_package
 
-
-def _write_package(console, project, entries, dest: Path, usdz: bool) -> None:
-    """Package into a temporary sibling, validate it, then swap it into place."""
-    import secrets
-
-    import usd_io
-    from usd_io.package import PLUGIN_FOLDER, outside_paths, package_layers
-
-    tmp = dest.parent / f".{dest.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
     try:
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        copied = package_layers(entries, project.out, tmp)
-        packaged = [tmp / e.relative_to(project.out) for e in entries]
-        if usdz:
-            from pxr import Sdf, UsdUtils
+        copied = write_package(entries, project.out, dest, usdz=usdz, title=f"avatarbake package of {project.name}")
+    except PackageError as exc:
+        raise ProjectError(str(exc)) from None
+    ctx.obj["console"].say(f"packaged {copied} files into {dest}: "
+                           f"{', '.join(str(e.relative_to(project.out)) for e in entries)}{' (+ .usdz)' if usdz else ''}",
+                           -1, err=False)
 
-            for entry in packaged:
-                target = tmp / f"{entry.parent.name if entry.stem == 'shot' else entry.stem}.usdz"
-                if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(entry)), str(target)):
-                    raise ProjectError(f"{entry}: USD could not write {target.name}")
-        problems = []
-        for entry in packaged:
-            problems += [f"{entry.relative_to(tmp)}: {e}" for e in usd_io.validation_errors(entry)]
-            problems += [f"{entry.relative_to(tmp)}: depends on {p}, outside the package" for p in outside_paths(entry, tmp)]
-        if problems:
-            raise ProjectError("the package does not validate:\n  " + "\n  ".join(problems[:20]))
-        (tmp / "README.txt").write_text(
-            f"avatarbake package of {project.name}\n\n"
-            f"Entry points: {', '.join(str(p.relative_to(tmp)) for p in packaged)}\n"
-            f"Every path inside is relative: move or copy the folder as a whole.\n"
-            f"Schema plugin (GarmentPhysicsAPI): add this folder's {PLUGIN_FOLDER}/ to PXR_PLUGINPATH_NAME.\n")
-        if dest.exists():
-            aside = dest.parent / f".{dest.name}.old-{secrets.token_hex(4)}"
-            os.rename(dest, aside)
-            os.rename(tmp, dest)
-            shutil.rmtree(aside)
-        else:
-            os.rename(tmp, dest)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    console.say(f"packaged {len(copied)} files into {dest}: {', '.join(str(e.relative_to(project.out)) for e in entries)}"
-                f"{' (+ .usdz)' if usdz else ''}", -1, err=False)
+
 
 
 @main.command("blender-import")

@@ -185,10 +185,9 @@ class DaskExecutor:
             try:
                 events.append(("done", task, future.result()))
             except Exception as exc:  # the stage's own error, or KilledWorker after retries
-                from pipeline.stage import StageError, is_input_error
+                from pipeline.worker import failure_event
 
-                message = str(exc) if isinstance(exc, StageError) or is_input_error(exc) else f"{type(exc).__name__}: {exc}"
-                events.append(("failed", task, message, "input" if is_input_error(exc) else "stage"))
+                events.append(failure_event(task, exc))
         return events
 
     def cancel_all(self) -> None:

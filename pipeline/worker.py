@@ -18,6 +18,13 @@ from pipeline.registry import load_stages
 from pipeline.stage import Context, StageError, is_input_error, make_params
 
 
+def failure_event(task: str, exc: BaseException) -> tuple:
+    """The executors' ("failed", task, message, kind) event for an exception a stage raised."""
+    bad_input = is_input_error(exc)
+    message = str(exc) if isinstance(exc, StageError) or bad_input else f"{type(exc).__name__}: {exc}"
+    return ("failed", task, message, "input" if bad_input else "stage")
+
+
 def run_task(spec: dict, send: Callable[[tuple], None]) -> dict:
     """Run the stage in ``spec`` into ``spec['tmp']``. Returns the info dict; raises on failure."""
     stages = load_stages()
@@ -57,9 +64,8 @@ def child_main(spec: dict, conn) -> None:
             info = run_task(spec, conn.send)
         except BaseException as exc:  # report everything, including KeyboardInterrupt
             traceback.print_exc()
-            message = str(exc) if isinstance(exc, StageError) or is_input_error(exc) else f"{type(exc).__name__}: {exc}"
             with contextlib.suppress(Exception):
-                conn.send(("failed", spec["task"], message, "input" if is_input_error(exc) else "stage"))
+                conn.send(failure_event(spec["task"], exc))
             sys.stdout.flush()
             os._exit(1)
         conn.send(("done", spec["task"], info))

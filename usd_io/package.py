@@ -6,12 +6,13 @@ it, and the GarmentPhysicsAPI schema plugin beside them.
 
 A dependency under ``root`` keeps its path relative to ``root`` (asset/asset.usda,
 fit_physics/physics.usda, bake/walk/clips/...); one outside it (a project's overrides layer)
-goes under ``external/<its folder>/<its name>``. The caller writes into a fresh folder and
-renames it into place.
+goes under ``external/<its folder>/<its name>``. `write_package` does it into a temporary
+sibling, validates it and renames it into place.
 """
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 from pathlib import Path
 
@@ -79,3 +80,44 @@ def outside_paths(entry: Path, folder: Path) -> list[str]:
     """Every dependency of ``entry`` that resolves outside ``folder`` (none for a package)."""
     folder = Path(folder).resolve()
     return sorted(str(p) for p in _dependencies(entry) if not p.is_relative_to(folder))
+
+
+def write_package(entries: list[Path], root: Path, dest: Path, usdz: bool = False, title: str = "avatarbake package") -> int:
+    """Package ``entries`` (layers under ``root``) into ``dest``, replacing it: written into a
+    temporary sibling, with a .usdz per entry if asked, validated (every entry free of errors
+    and of dependencies outside the folder), then renamed into place. Returns the files copied.
+    Raises PackageError, leaving ``dest`` as it was."""
+    from .validation import validation_errors
+
+    dest = Path(dest)
+    tmp = dest.parent / f".{dest.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        copied = package_layers(entries, root, tmp)
+        packaged = [tmp / Path(e).resolve().relative_to(Path(root).resolve()) for e in entries]
+        if usdz:
+            for entry in packaged:
+                target = tmp / f"{entry.parent.name if entry.stem == 'shot' else entry.stem}.usdz"
+                if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(entry)), str(target)):
+                    raise PackageError(f"{entry}: USD could not write {target.name}")
+        problems = []
+        for entry in packaged:
+            problems += [f"{entry.relative_to(tmp)}: {e}" for e in validation_errors(entry)]
+            problems += [f"{entry.relative_to(tmp)}: depends on {p}, outside the package" for p in outside_paths(entry, tmp)]
+        if problems:
+            raise PackageError("the package does not validate:\n  " + "\n  ".join(problems[:20]))
+        (tmp / "README.txt").write_text(
+            f"{title}\n\nEntry points: {', '.join(str(p.relative_to(tmp)) for p in packaged)}\n"
+            f"Every path inside is relative: move or copy the folder as a whole.\n"
+            f"Schema plugin (GarmentPhysicsAPI): add this folder's {PLUGIN_FOLDER}/ to PXR_PLUGINPATH_NAME.\n")
+        if dest.exists():
+            aside = dest.parent / f".{dest.name}.old-{secrets.token_hex(4)}"
+            os.rename(dest, aside)
+            os.rename(tmp, dest)
+            shutil.rmtree(aside)
+        else:
+            os.rename(tmp, dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return len(copied)
